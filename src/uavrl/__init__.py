@@ -20,6 +20,7 @@ TASKS: dict[str, str] = {
     # CLI name -> Gymnasium id
     "urban-pursuit": "uavrl/UrbanPursuit-v0",
     "attitude-tracking": "uavrl/AttitudeTracking-v0",
+    "iot-collection": "uavrl/IoTCollection-v0",
 }
 
 
@@ -35,6 +36,12 @@ def _register() -> None:
             id="uavrl/AttitudeTracking-v0",
             entry_point="uavrl.tasks.attitude_tracking:make_single",
             vector_entry_point="uavrl.tasks.attitude_tracking:make_batched",
+        )
+    if "uavrl/IoTCollection-v0" not in gym.registry:
+        gym.register(
+            id="uavrl/IoTCollection-v0",
+            entry_point="uavrl.tasks.iot_collection:make_single",
+            vector_entry_point="uavrl.tasks.iot_collection:make_batched",
         )
 
 

@@ -61,12 +61,21 @@ class SingleEnv(gym.Env):
         return obs[0].cpu().numpy(), {}
 
     def step(self, action):
-        action = np.asarray(action, dtype=np.float32)
-        if action.shape != self.action_space.shape:
-            raise ValueError(
-                f"action must have shape {self.action_space.shape}, got {action.shape}"
-            )
-        obs, reward, terminated, truncated, info = self.batched.step(action[None])
+        if isinstance(self.action_space, gym.spaces.Dict):
+            if not isinstance(action, dict) or set(action) != set(self.action_space.spaces):
+                raise ValueError(
+                    f"action must be a dict with keys {sorted(self.action_space.spaces)}, "
+                    f"got {action!r}"
+                )
+            batched_action = {k: np.asarray(v)[None] for k, v in action.items()}
+        else:
+            action = np.asarray(action, dtype=np.float32)
+            if action.shape != self.action_space.shape:
+                raise ValueError(
+                    f"action must have shape {self.action_space.shape}, got {action.shape}"
+                )
+            batched_action = action[None]
+        obs, reward, terminated, truncated, info = self.batched.step(batched_action)
         done = bool(terminated[0] | truncated[0])
         last_obs = info["final_obs"][0] if done else obs[0]
         return (

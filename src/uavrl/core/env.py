@@ -65,9 +65,10 @@ def resolve_device(device: str | torch.device | None) -> torch.device:
 class BatchedEnv(gym.vector.VectorEnv):
     """Base class of every uavrl task: ``num_envs`` sub-envs simulated as one tensor program.
 
-    Subclasses set ``single_observation_space`` and ``single_action_space`` (Box spaces, float32)
-    before calling ``super().__init__`` and implement the four hooks described in the module
-    docstring.
+    Subclasses pass ``single_observation_space`` (a float32 Box) and ``single_action_space``
+    to ``super().__init__`` and implement the four hooks described in the module docstring.
+    :meth:`validate_action` handles Box action spaces; a task with another action space (the
+    IoT task's Dict of a path Box and a MultiDiscrete allocation) overrides it.
     """
 
     metadata: dict[str, Any] = {"autoreset_mode": AutoresetMode.SAME_STEP, "render_modes": []}
@@ -78,7 +79,7 @@ class BatchedEnv(gym.vector.VectorEnv):
         self,
         num_envs: int,
         single_observation_space: gym.spaces.Box,
-        single_action_space: gym.spaces.Box,
+        single_action_space: gym.spaces.Space,
         max_episode_steps: int,
         device: str | torch.device | None = "cpu",
     ) -> None:
@@ -97,8 +98,9 @@ class BatchedEnv(gym.vector.VectorEnv):
         self.action_space = batch_space(single_action_space, num_envs)
         self.generator = torch.Generator(device=self.device)
         self.generator.manual_seed(int(np.random.SeedSequence().entropy % (2**63)))
-        self._action_low = torch.as_tensor(single_action_space.low, device=self.device)
-        self._action_high = torch.as_tensor(single_action_space.high, device=self.device)
+        if isinstance(single_action_space, gym.spaces.Box):
+            self._action_low = torch.as_tensor(single_action_space.low, device=self.device)
+            self._action_high = torch.as_tensor(single_action_space.high, device=self.device)
         self.episode_return = torch.zeros(num_envs, device=self.device)
         self.episode_length = torch.zeros(num_envs, dtype=torch.int64, device=self.device)
         self._needs_reset = True
