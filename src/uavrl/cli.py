@@ -34,6 +34,8 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from uavrl import TASKS  # noqa: E402
 
 ALGOS = ("ddpg", "td3", "sac", "ppo")
+#: Algorithm modules the CLI can configure (urban pursuit takes ALGOS; hppo is for hybrid tasks).
+ALGO_MODULES = (*ALGOS, "hppo")
 
 
 class UsageError(ValueError):
@@ -60,7 +62,7 @@ def _parse_densities(text: str) -> tuple[int, ...]:
 
 
 def _algo_module(name: str):
-    if name not in ALGOS:
+    if name not in ALGO_MODULES:
         raise UsageError(f"unknown algorithm {name!r}; known: {', '.join(ALGOS)}")
     return importlib.import_module(f"uavrl.algos.{name}")
 
@@ -138,13 +140,28 @@ def config_help(algo: str) -> str:
 
 
 # ---------------------------------------------------------------------- commands
+#: ``uavrl train iot-collection --algo NAME`` -> (algorithm module, preset, allocation mode).
+IOT_ALGOS = {
+    "lstm-hppo": ("hppo", "lstm", "agent"),
+    "mlp-hppo": ("hppo", "mlp", "agent"),
+    "ddpg-greedy": ("ddpg", None, "greedy"),
+}
+
+
 def cmd_train(args: argparse.Namespace) -> int:
     from uavrl.core.seeding import check_training_seed
-    from uavrl.tasks.urban_pursuit import UrbanPursuitEnv
 
-    env_id = _task_id(args.task, supported=("urban-pursuit",))
+    env_id = _task_id(args.task, supported=("urban-pursuit", "iot-collection"))
+    iot = args.task == "iot-collection"
+    if iot and args.algo not in IOT_ALGOS:
+        raise UsageError(
+            f"unknown algorithm {args.algo!r} for iot-collection; known: {', '.join(IOT_ALGOS)}"
+        )
+    if not iot and args.algo not in ALGOS:
+        raise UsageError(f"unknown algorithm {args.algo!r}; known: {', '.join(ALGOS)}")
+    algo = IOT_ALGOS[args.algo][0] if iot else args.algo
     if args.help_config:
-        print(config_help(args.algo))
+        print(config_help(algo))
         return 0
     overrides: dict[str, Any] = {}
     for item in args.set or []:
@@ -163,27 +180,45 @@ def cmd_train(args: argparse.Namespace) -> int:
         raise UsageError(f"--num-envs must be >= 1, got {args.num_envs}")
     if not 0 <= args.density <= 100:
         raise UsageError(f"--density must be in 0-100 (percent), got {args.density}")
-    config = build_algo_config(args.algo, args.preset, overrides)
+    preset = IOT_ALGOS[args.algo][1] if iot and args.preset is None else args.preset
+    config = build_algo_config(algo, preset, overrides)
     if args.threads < 1:
         raise UsageError(f"--threads must be >= 1, got {args.threads}")
     import torch
 
     # Small networks and per-env-step updates: one thread is faster than two on 2 cores.
     torch.set_num_threads(args.threads)
-    env_kwargs = {
-        "density": args.density,
-        "sensing": not args.no_sensing,
-        "randomize_density": args.randomize_density,
-    }
-    env = UrbanPursuitEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
-    variant = "sensing" if env_kwargs["sensing"] else "linear"
+    if iot:
+        from uavrl.tasks.iot_collection import IoTCollectionEnv
+
+        env_kwargs: dict[str, Any] = {
+            "layout": args.layout,
+            "allocation_mode": IOT_ALGOS[args.algo][2],
+            "num_devices": args.num_devices,
+            "num_channels": args.num_channels,
+        }
+        try:
+            env = IoTCollectionEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        variant = args.algo
+    else:
+        from uavrl.tasks.urban_pursuit import UrbanPursuitEnv
+
+        env_kwargs = {
+            "density": args.density,
+            "sensing": not args.no_sensing,
+            "randomize_density": args.randomize_density,
+        }
+        env = UrbanPursuitEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
+        variant = "sensing" if env_kwargs["sensing"] else "linear"
     out = Path(
         args.out or f"runs/{args.task}-{args.algo}-{variant}-{time.strftime('%Y%m%d-%H%M%S')}"
     )
     out.mkdir(parents=True, exist_ok=True)
     command = "uavrl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("uavrl") else None
     (out / "command.txt").write_text((command or "uavrl train (called from Python)") + "\n")
-    module = _algo_module(args.algo)
+    module = _algo_module(algo)
     result = module.train(
         env,
         config,
@@ -240,10 +275,59 @@ def _evaluate_specs(
     return results, sources
 
 
+def _eval_iot(args: argparse.Namespace) -> int:
+    from uavrl.eval import iot_collection as protocol
+    from uavrl.eval.policies import resolve_policy
+
+    layouts = tuple(v.strip() for v in args.layouts.split(",") if v.strip())
+    config = protocol.IoTEvalConfig(layouts=layouts, episodes=args.episodes, device=args.device)
+    try:
+        config.validate()
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+    results = {}
+    for spec in [s for s in args.policy.split(",") if s]:
+        try:
+            resolved = resolve_policy(spec, task="iot-collection", device=args.device)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
+        results[resolved.label] = protocol.evaluate_layouts(
+            resolved.policy, resolved.env_kwargs, config, resolved.label, not args.json
+        )
+    sweeps = None
+    if args.sweeps:
+        from uavrl.controllers.iot_planner import IoTPlannerPolicy, PlannerConfig
+        from uavrl.tasks.iot_collection import config_from_kwargs
+
+        def planner(kwargs):
+            return IoTPlannerPolicy(PlannerConfig(config=config_from_kwargs(None, kwargs)))
+
+        sweeps = {
+            "num_channels": protocol.sweep(planner, "num_channels", (1, 2, 3, 4, 5), layouts,
+                                           args.episodes, args.device),
+            "num_devices": protocol.sweep(planner, "num_devices", (5, 10, 15, 20), layouts,
+                                          args.episodes, args.device),
+        }  # fmt: skip
+    if args.out:
+        protocol.write_report(results, args.out, sweeps)
+    if args.json:
+        payload = protocol.results_to_json(results)
+        if len(results) == 1:
+            payload = {**next(iter(payload["methods"].values())), **payload}
+        print(json.dumps(payload))
+    else:
+        print(protocol.markdown_table(results))
+        if args.out:
+            print(f"\nreport: {Path(args.out) / 'report.md'}")
+    return 0
+
+
 def cmd_eval(args: argparse.Namespace) -> int:
     from uavrl.eval.urban_pursuit import markdown_table, results_to_json, write_report
 
-    _task_id(args.task, supported=("urban-pursuit",))
+    _task_id(args.task, supported=("urban-pursuit", "iot-collection"))
+    if args.task == "iot-collection":
+        return _eval_iot(args)
     densities = _parse_densities(args.densities)
     if args.hitl not in (None, "simulated"):
         raise UsageError(f"unknown --hitl {args.hitl!r}; known: simulated")
@@ -434,7 +518,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = sub.add_parser("train", help="train an agent on a task")
     train.add_argument("task", help=f"one of: {', '.join(TASKS)}")
-    train.add_argument("--algo", required=True, help=f"one of: {', '.join(ALGOS)}")
+    train.add_argument(
+        "--algo",
+        required=True,
+        help=f"urban-pursuit: {', '.join(ALGOS)}; iot-collection: {', '.join(IOT_ALGOS)}",
+    )
     train.add_argument(
         "--preset", default=None, help="paper | tuned (DDPG); default: tuned where defined"
     )
@@ -450,6 +538,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="draw each training episode's density from 0, 10, ..., 100 %% (ignores --density)",
     )
+    train.add_argument(
+        "--layout", default="mixed", help="iot-collection: A|B|C|D|random|mixed (A-D at random)"
+    )
+    train.add_argument("--num-devices", type=int, default=10, help="iot-collection: devices N")
+    train.add_argument("--num-channels", type=int, default=3, help="iot-collection: channels K")
     train.add_argument("--out", default=None, help="run folder (default runs/<task>-<algo>-...)")
     train.add_argument("--resume", default=None, help="checkpoint directory to resume from")
     train.add_argument(
@@ -466,9 +559,17 @@ def build_parser() -> argparse.ArgumentParser:
     ev.add_argument(
         "--policy",
         required=True,
-        help="PATH | shipped:NAME | baseline (comma-separated for several)",
+        help="PATH | shipped:NAME | baseline (urban pursuit) | planner (iot-collection); "
+        "comma-separated for several",
     )
     ev.add_argument("--densities", default="0,20,40,60,80,100", help="comma-separated percents")
+    ev.add_argument("--layouts", default="A,B,C,D", help="iot-collection: A,B,C,D[,random]")
+    ev.add_argument("--episodes", type=int, default=16, help="iot-collection: per layout")
+    ev.add_argument(
+        "--sweeps",
+        action="store_true",
+        help="iot-collection: add the planner's data vs channels and vs devices figure",
+    )
     ev.add_argument("--rounds", type=int, default=10)
     ev.add_argument("--trials", type=int, default=20)
     ev.add_argument("--out", default=None, help="write report.md, CSV and PNG here")

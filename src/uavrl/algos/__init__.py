@@ -1,4 +1,5 @@
-"""Deep RL algorithms, batched-env native: DDPG (OU noise), TD3, SAC and PPO.
+"""Deep RL algorithms, batched-env native: DDPG (OU noise), TD3, SAC, PPO and hybrid-action
+PPO (``hppo``: LSTM or MLP encoder, Gaussian path + masked categorical allocation heads).
 
 ``ALGORITHMS`` maps a name to ``(config class, train function)`` for the CLI::
 
@@ -14,7 +15,7 @@ from __future__ import annotations
 from collections.abc import Callable
 from typing import Any, NamedTuple
 
-from uavrl.algos import ddpg, ppo, sac, td3
+from uavrl.algos import ddpg, hppo, ppo, sac, td3
 from uavrl.algos.checkpoint import (
     CheckpointError,
     load_checkpoint_metadata,
@@ -23,6 +24,7 @@ from uavrl.algos.checkpoint import (
     save_checkpoint,
 )
 from uavrl.algos.ddpg import DDPGConfig
+from uavrl.algos.hppo import HPPOConfig
 from uavrl.algos.ppo import PPOConfig
 from uavrl.algos.sac import SACConfig
 from uavrl.algos.td3 import TD3Config
@@ -39,6 +41,7 @@ ALGORITHMS: dict[str, Algorithm] = {
     "td3": Algorithm(TD3Config, td3.train),
     "sac": Algorithm(SACConfig, sac.train),
     "ppo": Algorithm(PPOConfig, ppo.train),
+    "hppo": Algorithm(HPPOConfig, hppo.train),
 }
 
 PRESETS: dict[str, dict[str, Callable[[], Any]]] = {
@@ -46,6 +49,7 @@ PRESETS: dict[str, dict[str, Callable[[], Any]]] = {
     "td3": {"default": TD3Config},
     "sac": {"default": SACConfig},
     "ppo": ppo.PRESETS,
+    "hppo": hppo.PRESETS,
 }
 
 __all__ = [
@@ -54,6 +58,7 @@ __all__ = [
     "Algorithm",
     "CheckpointError",
     "DDPGConfig",
+    "HPPOConfig",
     "PPOConfig",
     "SACConfig",
     "TD3Config",

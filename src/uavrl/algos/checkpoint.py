@@ -237,15 +237,18 @@ def load_config(path: str | Path) -> Any:
         raise CheckpointError(f"config in {path} is invalid: {err}") from err
 
 
-def load_policy(path: str | Path, device: str | torch.device = "cpu") -> ActorPolicy:
+def load_policy(path: str | Path, device: str | torch.device = "cpu") -> Any:
     """Rebuild the trained actor (+ observation normaliser) of a checkpoint as a ``Policy``.
 
-    Returns an :class:`uavrl.algos.policies.ActorPolicy`: ``initial_state(n) -> None`` and
-    ``act(obs, state) -> (deterministic action clipped to [-1, 1], state)``.
+    Returns an :class:`uavrl.algos.policies.ActorPolicy` (``initial_state(n) -> None`` and
+    ``act(obs, state) -> (deterministic action clipped to [-1, 1], state)``), or for hybrid
+    PPO checkpoints a :class:`uavrl.algos.hppo.HybridPolicy`.
     """
     metadata = load_checkpoint_metadata(path)
     config = load_config(path)
     _, module = _algorithm(metadata["algo"])
     policy = module.make_policy(int(metadata["obs_dim"]), int(metadata["act_dim"]), config)
     load_modules(load_weights(path), policy.modules(), Path(path) / WEIGHTS_FILE)
+    if not isinstance(policy, ActorPolicy):
+        return policy.to(device)  # a hybrid-action policy (uavrl.algos.hppo.HybridPolicy)
     return ActorPolicy(policy.actor, policy.obs_norm, device)

@@ -15,6 +15,7 @@ from uavrl.core.policy import Policy
 
 SHIPPED_DIR = Path(__file__).resolve().parent.parent / "data" / "policies"
 BASELINES = ("baseline", "potential-field")
+IOT_BASELINES = ("planner", "baseline")
 
 
 @dataclass
@@ -36,9 +37,13 @@ def resolve_policy(spec: str, task: str = "urban-pursuit", device: str = "cpu") 
     """``spec`` -> policy. Raises ``ValueError`` with the allowed forms on a bad spec."""
     from uavrl.algos.checkpoint import load_checkpoint_metadata, load_policy
 
-    if task != "urban-pursuit":
-        raise ValueError(f"unknown task {task!r}; known: urban-pursuit")
-    if spec in BASELINES:
+    if task not in ("urban-pursuit", "iot-collection"):
+        raise ValueError(f"unknown task {task!r}; known: urban-pursuit, iot-collection")
+    if task == "iot-collection" and spec in IOT_BASELINES:
+        from uavrl.controllers.iot_planner import IoTPlannerPolicy
+
+        return ResolvedPolicy(IoTPlannerPolicy(), "planner (TSP + greedy)", {}, "planner")
+    if task == "urban-pursuit" and spec in BASELINES:
         from uavrl.controllers.potential_field import PotentialFieldPolicy
         from uavrl.tasks.urban_pursuit import UrbanPursuitConfig
 
@@ -65,7 +70,20 @@ def resolve_policy(spec: str, task: str = "urban-pursuit", device: str = "cpu") 
         label = path.name if path.name != "checkpoint" else path.parent.name
     meta = load_checkpoint_metadata(path)
     env_kwargs = dict(meta.get("env_kwargs") or {})
+    policy = load_policy(path, device=device)
+    if task == "iot-collection":
+        if meta.get("env_id") != "uavrl/IoTCollection-v0":
+            raise ValueError(f"policy {spec!r} was trained on {meta.get('env_id')}, not IoT")
+        env_kwargs.pop("layout", None)  # the protocol sets the layout
+        if env_kwargs.pop("allocation_mode", "agent") == "greedy":
+            from uavrl.controllers.iot_planner import GreedyAllocationPolicy
+            from uavrl.tasks.iot_collection import config_from_kwargs
+
+            policy = GreedyAllocationPolicy(policy, config_from_kwargs(None, env_kwargs))
+        return ResolvedPolicy(policy, label, env_kwargs, str(path))
+    if meta.get("env_id") not in (None, "uavrl/UrbanPursuit-v0"):
+        raise ValueError(f"policy {spec!r} was trained on {meta.get('env_id')}, not urban pursuit")
     # Protocols set the density themselves.
     env_kwargs.pop("density", None)
     env_kwargs.pop("randomize_density", None)
-    return ResolvedPolicy(load_policy(path, device=device), label, env_kwargs, str(path))
+    return ResolvedPolicy(policy, label, env_kwargs, str(path))

@@ -1,0 +1,307 @@
+"""The IoT data-collection protocol: data collected per device layout and method.
+
+For each layout (A-D of the line, or ``random``), ``episodes`` episodes run as one batch on a
+fixed evaluation seed (disjoint from training seeds); every row runs exactly one episode. Per
+layout and method the table gives the mean data collected (bits and % of the total), energy
+used, the rate of reaching the destination and the limit violations; figures: a bar chart of
+data collected per layout and method, the flight paths of the first episode of each layout
+with the devices and the links, and (for methods that accept any ``N`` and ``K``, such as the
+planner) data collected against the number of channels and of devices.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import torch
+from tqdm.auto import tqdm
+
+from uavrl.core.policy import Policy, reset_state
+from uavrl.core.seeding import evaluation_seed
+from uavrl.tasks.iot_collection import FIXED_LAYOUTS, IoTCollectionEnv, Layout
+
+DEFAULT_LAYOUTS = ("A", "B", "C", "D")
+METRICS = (
+    "data_fraction",
+    "data_collected_bits",
+    "energy_used_j",
+    "reached_destination",
+    "flight_time_s",
+    "speed_violations",
+    "acceleration_violations",
+    "below_reserve",
+)
+
+
+@dataclass(frozen=True)
+class IoTEvalConfig:
+    """Settings of the IoT protocol."""
+
+    layouts: tuple[str, ...] = DEFAULT_LAYOUTS
+    """Layouts to evaluate: A, B, C, D, random."""
+    episodes: int = 16
+    """Episodes per layout (each on its own evaluation scene: jitter and data volumes)."""
+    device: str = "cpu"
+    """Torch device of the evaluation envs."""
+
+    def validate(self) -> IoTEvalConfig:
+        allowed = [m.value for m in (*FIXED_LAYOUTS, Layout.RANDOM)]
+        if not self.layouts:
+            raise ValueError("layouts must not be empty")
+        for layout in self.layouts:
+            if layout not in allowed:
+                raise ValueError(f"unknown layout {layout!r}; allowed: {', '.join(allowed)}")
+        if (
+            isinstance(self.episodes, bool)
+            or not isinstance(self.episodes, int)
+            or self.episodes < 1
+        ):
+            raise ValueError(f"episodes must be an integer >= 1, got {self.episodes!r}")
+        return self
+
+
+@dataclass
+class LayoutResult:
+    """Outcome of one method on one layout: metric means and the first episode's path."""
+
+    layout: str
+    means: dict[str, float]
+    scene: dict[str, Any] = field(default_factory=dict)
+    path: list[list[float]] = field(default_factory=list)
+    links: list[list[int]] = field(default_factory=list)
+
+
+def layout_seed(layout: str) -> int:
+    """The fixed evaluation seed of a layout."""
+    index = [m.value for m in (*FIXED_LAYOUTS, Layout.RANDOM)].index(layout)
+    return evaluation_seed("iot", 1000 * index)
+
+
+def run_layout(
+    policy: Policy,
+    env_kwargs: dict[str, Any],
+    layout: str,
+    episodes: int,
+    device: str = "cpu",
+    seed: int | None = None,
+) -> LayoutResult:
+    """Run ``episodes`` episodes (one per row) of ``layout``; means over episodes."""
+    env = IoTCollectionEnv(num_envs=episodes, device=device, **{**env_kwargs, "layout": layout})
+    obs, _ = env.reset(seed=layout_seed(layout) if seed is None else seed)
+    scene = env.scene(0)
+    state = policy.initial_state(episodes)
+    done = torch.zeros(episodes, dtype=torch.bool, device=env.device)
+    sums = {k: torch.zeros(episodes, dtype=torch.float64, device=env.device) for k in METRICS}
+    path = [env.state.position[0, :2].tolist()]
+    links: list[list[int]] = []
+    for _ in range(env.config.max_steps + 1):
+        action, state = policy.act(obs, state)
+        obs, _, terminated, truncated, info = env.step(action)
+        if not bool(done[0]):
+            final = info["final_obs"][0]
+            xy = (final[:2] * env.config.region_size).tolist()
+            path.append(xy)
+            links.append([int(d) for d in env.allocation[0].tolist() if d >= 0])
+        if "episode" in info:
+            first = info["_episode"] & ~done
+            for key in METRICS:
+                sums[key] = torch.where(first, info["episode"][key].double(), sums[key])
+            done |= info["_episode"]
+            state = reset_state(policy, state, info["_episode"])
+        if bool(done.all()):
+            break
+    means = {k: float(v.mean()) for k, v in sums.items()}
+    return LayoutResult(layout, means, scene, path, links)
+
+
+def evaluate_layouts(
+    policy: Policy,
+    env_kwargs: dict[str, Any],
+    config: IoTEvalConfig,
+    label: str = "",
+    progress: bool = True,
+) -> dict[str, LayoutResult]:
+    """The protocol for one method: ``{layout: LayoutResult}``."""
+    config.validate()
+    out = {}
+    for layout in tqdm(config.layouts, desc=label or "layouts", disable=not progress, leave=False):
+        out[layout] = run_layout(policy, env_kwargs, layout, config.episodes, config.device)
+    return out
+
+
+def sweep(
+    policy_factory,
+    parameter: str,
+    values: tuple[int, ...],
+    layouts: tuple[str, ...],
+    episodes: int,
+    device: str = "cpu",
+) -> dict[int, float]:
+    """Mean data collected (bits) over ``layouts`` for each value of ``num_channels`` or
+    ``num_devices``. ``policy_factory(env_kwargs) -> Policy`` builds a policy for that task."""
+    if parameter not in ("num_channels", "num_devices"):
+        raise ValueError(f"parameter must be num_channels or num_devices, got {parameter!r}")
+    out = {}
+    for value in values:
+        kwargs = {parameter: int(value)}
+        policy = policy_factory(kwargs)
+        bits = [
+            run_layout(policy, kwargs, layout, episodes, device).means["data_collected_bits"]
+            for layout in layouts
+        ]
+        out[int(value)] = sum(bits) / len(bits)
+    return out
+
+
+# ---------------------------------------------------------------------------- reports
+def results_to_json(results: dict[str, dict[str, LayoutResult]]) -> dict[str, Any]:
+    """``{"methods": {label: {"layouts": {layout: means}}}}``."""
+    return {
+        "methods": {
+            label: {"layouts": {layout: r.means for layout, r in per.items()}}
+            for label, per in results.items()
+        }
+    }
+
+
+def markdown_table(results: dict[str, dict[str, LayoutResult]]) -> str:
+    """Data collected (% of the total) per layout and method, plus energy and arrival."""
+    layouts = list(next(iter(results.values())))
+    lines = [
+        "Data collected, % of all devices' data (energy used kJ, destination reached %)",
+        "",
+        "| method | " + " | ".join(layouts) + " | mean |",
+        "|---|" + "---|" * (len(layouts) + 1),
+    ]
+    for label, per in results.items():
+        cells = []
+        for layout in layouts:
+            m = per[layout].means
+            cells.append(
+                f"{100 * m['data_fraction']:.1f} ({m['energy_used_j'] / 1000:.1f} kJ, "
+                f"{100 * m['reached_destination']:.0f} %)"
+            )
+        mean = sum(per[layout].means["data_fraction"] for layout in layouts) / len(layouts)
+        lines.append(f"| {label} | " + " | ".join(cells) + f" | {100 * mean:.1f} |")
+    return "\n".join(lines)
+
+
+def _bar_chart(results, file: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    layouts = list(next(iter(results.values())))
+    width = 0.8 / len(results)
+    fig, ax = plt.subplots(figsize=(7, 4))
+    for i, (label, per) in enumerate(results.items()):
+        xs = [j + (i - (len(results) - 1) / 2) * width for j in range(len(layouts))]
+        ys = [per[layout].means["data_collected_bits"] / 1e6 for layout in layouts]
+        ax.bar(xs, ys, width, label=label)
+    ax.set_xticks(range(len(layouts)), [f"layout {layout}" for layout in layouts])
+    ax.set_ylabel("data collected (Mbit)")
+    ax.set_title("IoTCollection-v0: data collected per device layout")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(file, dpi=120)
+    plt.close(fig)
+
+
+def _paths(results, file: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    layouts = list(next(iter(results.values())))
+    cols = min(2, len(layouts))
+    rows = math.ceil(len(layouts) / cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(5.2 * cols, 5 * rows), squeeze=False)
+    colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    for ax, layout in zip(axes.flat, layouts, strict=False):
+        first = next(iter(results.values()))[layout]
+        scene = first.scene
+        devices = torch.tensor(scene["devices"])
+        size = scene["region_size"]
+        for i, (label, per) in enumerate(results.items()):
+            r = per[layout]
+            pts = torch.tensor(r.path)
+            colour = colours[i % len(colours)]
+            ax.plot(pts[:, 1], pts[:, 0], color=colour, lw=1.5, label=label)
+            for step, served in enumerate(r.links[::4]):  # every 4th step's links
+                p = pts[min(4 * step + 1, len(pts) - 1)]
+                for d in served:
+                    ax.plot([p[1], devices[d, 1]], [p[0], devices[d, 0]], color=colour,
+                            lw=0.3, alpha=0.4)  # fmt: skip
+        ax.scatter(devices[:, 1], devices[:, 0], marker="s", color="k", s=25, label="devices",
+                   zorder=3)  # fmt: skip
+        ax.scatter(*scene["start"][::-1], marker="o", color="g", s=50, label="start", zorder=3)
+        ax.scatter(*scene["destination"][::-1], marker="*", color="r", s=120,
+                   label="destination", zorder=3)  # fmt: skip
+        ax.set_xlim(-0.1 * size, 1.1 * size)
+        ax.set_ylim(-0.1 * size, 1.1 * size)
+        ax.set_aspect("equal")
+        ax.set_xlabel("east (m)")
+        ax.set_ylabel("north (m)")
+        ax.set_title(f"layout {layout}")
+    for ax in list(axes.flat)[len(layouts) :]:
+        ax.axis("off")
+    axes.flat[0].legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    fig.savefig(file, dpi=120)
+    plt.close(fig)
+
+
+def _sweep_plot(sweeps: dict[str, dict[int, float]], file: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(sweeps), figsize=(5 * len(sweeps), 3.8), squeeze=False)
+    for ax, (name, values) in zip(axes.flat, sweeps.items(), strict=True):
+        xs = sorted(values)
+        ax.plot(xs, [values[x] / 1e6 for x in xs], marker="o")
+        ax.set_xlabel(name.replace("_", " "))
+        ax.set_ylabel("data collected (Mbit, mean over layouts)")
+        ax.grid(alpha=0.3)
+    fig.suptitle("planner: data collected vs channels and devices")
+    fig.tight_layout()
+    fig.savefig(file, dpi=120)
+    plt.close(fig)
+
+
+def write_report(
+    results: dict[str, dict[str, LayoutResult]],
+    out_dir: str | Path,
+    sweeps: dict[str, dict[int, float]] | None = None,
+) -> Path:
+    """report.md, results.csv, results.json, data_per_layout.png, flight_paths.png (and
+    planner_sweeps.png with ``sweeps``) in ``out_dir``; returns the report path."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    with open(out / "results.csv", "w", newline="") as handle:
+        writer = csv.writer(handle)
+        writer.writerow(["method", "layout", *METRICS])
+        for label, per in results.items():
+            for layout, r in per.items():
+                writer.writerow([label, layout, *(f"{r.means[k]:.6g}" for k in METRICS)])
+    payload = results_to_json(results)
+    if sweeps:
+        payload["planner_sweeps"] = sweeps
+    (out / "results.json").write_text(json.dumps(payload, indent=2))
+    _bar_chart(results, out / "data_per_layout.png")
+    _paths(results, out / "flight_paths.png")
+    text = ["# IoTCollection-v0 evaluation", "", markdown_table(results), ""]
+    text += ["![data per layout](data_per_layout.png)", "", "![flight paths](flight_paths.png)"]
+    if sweeps:
+        _sweep_plot(sweeps, out / "planner_sweeps.png")
+        text += ["", "![planner sweeps](planner_sweeps.png)"]
+    (out / "report.md").write_text("\n".join(text) + "\n")
+    return out / "report.md"
