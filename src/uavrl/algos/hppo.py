@@ -8,9 +8,9 @@ slot, so every sampled allocation is feasible; its log-probability is the sum of
 of each slot's conditional log-probability, and the same masking is replayed when the update
 re-evaluates stored actions.
 
-Encoder: ``obs -> Linear + tanh -> LSTMCell (recurrent=True) -> features``, shared by the actor
-heads and the value head (as in CleanRL's recurrent PPO). The MLP ablation (``recurrent=False``)
-replaces the LSTM by a second ``Linear + tanh``.
+Encoders: ``obs -> Linear + tanh -> LSTMCell (recurrent=True) -> features``, one for the actor
+heads and one for the value head (a shared encoder lets the value loss swamp the policy
+gradient). The MLP ablation (``recurrent=False``) replaces each LSTM by a ``Linear + tanh``.
 
 Recurrent minibatches done right: a rollout stores, per env, the LSTM state at its first step
 and, per step, whether the obs starts a new episode. The update splits the **envs** into
@@ -125,17 +125,12 @@ PRESETS: dict[str, Callable[[], HPPOConfig]] = {
 
 
 # ---------------------------------------------------------------------------- network
-class HybridActorCritic(nn.Module):
-    """Shared encoder (+ LSTM) with a Gaussian path head, K masked categorical heads and a
-    value head.
+class Encoder(nn.Module):
+    """``obs -> Linear + tanh -> LSTMCell`` (recurrent) or ``-> Linear + tanh`` (MLP)."""
 
-    Shapes: ``obs (B, obs_dim)``; recurrent state ``(h, c)`` each ``(B, hidden)``.
-    """
-
-    def __init__(self, obs_dim: int, spec: HybridSpec, hidden: int, recurrent: bool,
-                 init_log_std: float) -> None:  # fmt: skip
+    def __init__(self, obs_dim: int, hidden: int, recurrent: bool) -> None:
         super().__init__()
-        self.spec, self.hidden, self.recurrent = spec, hidden, recurrent
+        self.hidden, self.recurrent = hidden, recurrent
         self.embed = nn.Linear(obs_dim, hidden)
         orthogonal_init_(self.embed, math.sqrt(2.0))
         if recurrent:
@@ -148,6 +143,30 @@ class HybridActorCritic(nn.Module):
         else:
             self.core = nn.Linear(hidden, hidden)
             orthogonal_init_(self.core, math.sqrt(2.0))
+
+    def forward(self, obs: torch.Tensor, state):
+        x = torch.tanh(self.embed(obs))
+        if not self.recurrent:
+            return torch.tanh(self.core(x)), None
+        h, c = self.core(x, state)
+        return h, (h, c)
+
+
+class HybridActorCritic(nn.Module):
+    """Actor (encoder + Gaussian path head + K masked categorical heads) and critic (its own
+    encoder + value head). Separate encoders: a shared one lets the value loss, whose scale
+    is the return's, swamp the policy gradient under global gradient clipping.
+
+    Shapes: ``obs (B, obs_dim)``; recurrent state ``(h_actor, c_actor, h_critic, c_critic)``
+    each ``(B, hidden)``, ``None`` for the MLP.
+    """
+
+    def __init__(self, obs_dim: int, spec: HybridSpec, hidden: int, recurrent: bool,
+                 init_log_std: float) -> None:  # fmt: skip
+        super().__init__()
+        self.spec, self.hidden, self.recurrent = spec, hidden, recurrent
+        self.actor = Encoder(obs_dim, hidden, recurrent)
+        self.critic = Encoder(obs_dim, hidden, recurrent)
         self.path_mean = nn.Linear(hidden, spec.path_dim)
         orthogonal_init_(self.path_mean, 0.01)
         self.path_log_std = nn.Parameter(torch.full((spec.path_dim,), float(init_log_std)))
@@ -157,29 +176,30 @@ class HybridActorCritic(nn.Module):
         orthogonal_init_(self.value, 1.0)
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu"):
-        """Zero LSTM state ``(h, c)``, each ``(batch, hidden)``; ``None`` for the MLP."""
+        """Zero LSTM states (4 tensors ``(batch, hidden)``); ``None`` for the MLP."""
         if not self.recurrent:
             return None
-        zeros = torch.zeros(batch, self.hidden, device=device)
-        return zeros, zeros.clone()
+        return tuple(torch.zeros(batch, self.hidden, device=device) for _ in range(4))
 
     def encode(self, obs: torch.Tensor, state, starts: torch.Tensor | None = None):
-        """Features ``(B, hidden)`` and the next state; ``starts`` (B,) bool zeroes the state
-        of rows whose obs begins an episode."""
-        x = torch.tanh(self.embed(obs))
-        if not self.recurrent:
-            return torch.tanh(self.core(x)), None
-        h, c = state
-        if starts is not None:
-            keep = (~starts).to(h.dtype)[:, None]
-            h, c = h * keep, c * keep
-        h, c = self.core(x, (h, c))
-        return h, (h, c)
+        """Actor and critic features ``(B, 2, hidden)`` and the next state; ``starts`` (B,)
+        bool zeroes the state of rows whose obs begins an episode."""
+        if self.recurrent and starts is not None:
+            keep = (~starts).to(obs.dtype)[:, None]
+            state = tuple(s * keep for s in state)
+        actor_state = None if state is None else state[:2]
+        critic_state = None if state is None else state[2:]
+        actor, actor_state = self.actor(obs, actor_state)
+        critic, critic_state = self.critic(obs, critic_state)
+        next_state = None if state is None else (*actor_state, *critic_state)
+        return torch.stack([actor, critic], dim=-2), next_state
 
     def encode_sequence(self, obs: torch.Tensor, state, starts: torch.Tensor):
-        """Features ``(T, B, hidden)`` of sequences ``obs (T, B, obs_dim)`` in time order."""
+        """Features ``(T, B, 2, hidden)`` of sequences ``obs (T, B, obs_dim)`` in time order."""
         if not self.recurrent:
-            return torch.tanh(self.core(torch.tanh(self.embed(obs))))
+            return self.encode(obs.reshape(-1, obs.shape[-1]), None)[0].view(
+                *obs.shape[:2], 2, self.hidden
+            )
         out = []
         for t in range(obs.shape[0]):
             features, state = self.encode(obs[t], state, starts[t])
@@ -189,12 +209,13 @@ class HybridActorCritic(nn.Module):
     def heads(self, features: torch.Tensor):
         """Path mean (B, P), path std (P,), slot logits (B, K, C + 1) and value (B,)."""
         spec = self.spec
-        logits = self.slot_logits(features).view(-1, spec.num_slots, spec.num_choices + 1)
+        actor, critic = features[..., 0, :], features[..., 1, :]
+        logits = self.slot_logits(actor).view(-1, spec.num_slots, spec.num_choices + 1)
         return (
-            self.path_mean(features),
+            self.path_mean(actor),
             self.path_log_std.exp(),
             logits,
-            self.value(features).squeeze(-1),
+            self.value(critic).squeeze(-1),
         )
 
 
@@ -330,7 +351,7 @@ def evaluate_sequences(net: HybridActorCritic, batch: SequenceBatch):
     """Re-run a minibatch's sequences: new log-probs, entropies and values, each ``(T, B)``."""
     T, B = batch.obs.shape[:2]
     features = net.encode_sequence(batch.obs, batch.state, batch.starts)
-    mean, std, logits, values = net.heads(features.reshape(T * B, -1))
+    mean, std, logits, values = net.heads(features.reshape(T * B, 2, -1))
     flat_obs = batch.obs.reshape(T * B, -1)
     path_lp, path_ent = path_log_prob(mean, std, batch.paths.reshape(T * B, -1))
     alloc_lp, alloc_ent = evaluate_allocation(

@@ -38,7 +38,7 @@ observation slice     size   meaning (scale)
 ``[0:2]``             2      UAV position (north, east) / L
 ``[2:4]``             2      UAV velocity (north, east) / max speed of the airframe
 ``[4:6]``             2      destination minus UAV position / L
-``[6]``               1      remaining energy / initial energy
+``[6]``               1      remaining energy / initial energy (above 1 after slowing down)
 ``[7]``               1      flight time left / max_flight_time
 ``[8:8+2D]``          2D     device minus UAV position / L, device-major (n0, e0, n1, ...)
 ``[8+2D:8+3D]``       D      remaining data / the device's initial data, in [0, 1]
@@ -64,7 +64,7 @@ with ``strict_allocation=True``). A channel given to a device without data or ou
 carries nothing. Values outside ``[0, D]`` are invalid input (``ValueError``).
 ``allocation_mode=AllocationMode.GREEDY`` makes the action the path Box alone and allocates
 greedily by rate (:func:`uavrl.sensors.radio.greedy_allocation` at the rates of the step's
-start): the DDPG + greedy baseline trains on it.
+start, among devices with data left and a link): the DDPG + greedy baseline trains on it.
 
 Links: a device can upload while the 3-D distance to the UAV is at most ``max_link_distance``
 (design choice: the line's Figure 3 shows the UAV linked only to nearby devices; the paper's
@@ -403,12 +403,15 @@ class IoTCollectionEnv(BatchedEnv):
                 np.zeros(3 * n_dev),
             ]
         ).astype(np.float32)
+        # Slowing down returns kinetic energy (the Zeng-Zhang model), so the energy can rise
+        # above its initial value by up to m v_max^2 / 2.
+        energy_hi = 1.0 + 0.5 * self.aircraft.mass * self.aircraft.max_speed**2 / cfg.initial_energy
         obs_high = np.concatenate(
             [
                 np.full(2, pos_hi),
                 np.full(2, 1.0),
                 np.full(2, pos_hi),
-                [1.0, 1.0],
+                [energy_hi, 1.0],
                 np.full(2 * n_dev, pos_hi),
                 np.ones(n_dev),
                 np.full(n_dev, 2.0),
@@ -602,7 +605,9 @@ class IoTCollectionEnv(BatchedEnv):
         cfg = self.config
         if cfg.allocation_mode is AllocationMode.GREEDY:
             path = action
-            allocation = greedy_allocation(self.rates, self.remaining_data, cfg.num_channels)
+            # eligible as in the observation's mask: data left and a link now
+            linked = torch.where(self.rates > 0, self.remaining_data, 0.0)
+            allocation = greedy_allocation(self.rates, linked, cfg.num_channels)
         else:
             path, allocation = action["path"], action["allocation"]
         self.allocation = resolve_allocation(allocation, cfg.num_devices)
@@ -694,7 +699,7 @@ class IoTCollectionEnv(BatchedEnv):
                 self.state.velocity / self.aircraft.max_speed,
                 (self.destination_xy - xy) / size,
                 (self.state.energy / cfg.initial_energy).float()[:, None],
-                (1.0 - self.flight_time / cfg.max_flight_time)[:, None],
+                (1.0 - self.flight_time / cfg.max_flight_time).clamp_min(0.0)[:, None],
                 rel.reshape(self.num_envs, -1),
                 remaining,
                 self.rates / self.rate_scale,
