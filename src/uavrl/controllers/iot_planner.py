@@ -125,15 +125,18 @@ class PlannerConfig:
 
     cruise_speed: float | None = None
     """Speed between devices (m/s); None = the airframe's minimum-power speed."""
-    loiter_speed: float = 18.0
+    loiter_speed: float = 25.0
     """Speed while circling a device in range (m/s): tighter circles at this speed."""
-    loiter_radius: float = 120.0
+    loiter_radius: float = 165.0
     """Radius of the circle flown around a device in range (m); needs loiter_speed^2 /
     loiter_radius below the acceleration limit."""
     orbit_gain: float = 2.0
     """k of the vector field: how sharply the course bends toward the circle."""
     slow_turn_angle: float = math.pi / 3.0
-    """Heading errors beyond this (rad) are turned at loiter_speed, in tighter circles."""
+    """Heading errors beyond this (rad) are turned at turn_speed, in tighter circles."""
+    turn_speed: float = 18.0
+    """Speed of those turns (m/s); turn_speed^2 / acceleration_limit must stay below the
+    destination radius (83 m < 100 m), so that turning always reaches the destination."""
     heading_gain: float = 0.6
     """Commanded turn rate per radian of bearing error (1/s)."""
     speed_gain: float = 0.5
@@ -164,10 +167,31 @@ class IoTPlannerPolicy:
         self.cruise = self.planner.cruise_speed or min_power_speed(self.aircraft)
         self.cruise = min(self.cruise, task.speed_limit)
         self.cruise_power = float(level_flight_power(self.cruise, self.aircraft))
+        # circling at loiter_speed on loiter_radius: the load factor adds induced power
+        v, r = self.planner.loiter_speed, self.planner.loiter_radius
+        load = 1.0 + (v * v / r / self.aircraft.gravity) ** 2
+        self.loiter_power = self.aircraft.c1 * v**3 + self.aircraft.c2 * load / v
 
     def initial_state(self, num_envs: int):
         order = torch.full((num_envs, self.task.num_devices), -1, dtype=torch.long)
-        return order, torch.zeros(num_envs, dtype=torch.bool)
+        homing = torch.zeros(num_envs, dtype=torch.bool)
+        current = torch.full((num_envs,), -1, dtype=torch.long)
+        return order, homing, current, torch.zeros(num_envs)
+
+    def _remaining_tour_time(self, parts, order, pending, size) -> torch.Tensor:
+        """Seconds at cruise speed from the UAV through the pending devices of the tour (in
+        order) to the destination, (N,)."""
+        n = order.shape[0]
+        rows = torch.arange(n)
+        previous = torch.zeros(n, 2)  # offsets from the UAV, m
+        length = torch.zeros(n)
+        for j in range(order.shape[1]):
+            point = parts.device_offset[rows, order[:, j].clamp_min(0)] * size
+            step = (point - previous).norm(dim=-1)
+            length = length + torch.where(pending[:, j], step, 0.0)
+            previous = torch.where(pending[:, j, None], point, previous)
+        length = length + (parts.to_destination * size - previous).norm(dim=-1)
+        return length / self.cruise
 
     def _plan(self, parts, rows: torch.Tensor, order: torch.Tensor) -> None:
         size = self.task.region_size
@@ -185,22 +209,48 @@ class IoTPlannerPolicy:
         task, size = self.task, self.task.region_size
         obs = obs.detach().cpu().float()
         n = obs.shape[0]
-        order, homing = state if state is not None else self.initial_state(n)
-        order, homing = order.clone(), homing.clone()
+        order, homing, current, dwell = state if state is not None else self.initial_state(n)
+        order, homing, current, dwell = (
+            order.clone(),
+            homing.clone(),
+            current.clone(),
+            dwell.clone(),
+        )
         parts = split_observation(obs, task.num_devices)
         fresh = parts.time_left > 1.0 - 1e-6
         if bool(fresh.any()):
             self._plan(parts, fresh.nonzero().squeeze(-1), order)
             homing[fresh] = False
+            current[fresh] = -1
+            dwell[fresh] = 0.0
+        rows = torch.arange(n)
+        time_left = parts.time_left * task.max_flight_time
+        usable = parts.energy * task.initial_energy - task.energy_reserve
 
-        # next device of the tour with data left
-        valid = order >= 0
-        left = parts.remaining.gather(1, order.clamp_min(0)) > 0
-        pending = valid & left
-        has_next = pending.any(dim=1)
-        first = pending.float().argmax(dim=1)
-        target_device = order.gather(1, first[:, None]).squeeze(1).clamp_min(0)
-        device_offset = parts.device_offset[torch.arange(n), target_device] * size
+        # next device of the tour with data left; give up on it once its share of the slack
+        # (the flight time the budget allows beyond the rest of the tour, split evenly over
+        # the devices still pending) is spent circling it
+        for _ in range(2):  # at most one give-up per step, then the next device is chosen
+            valid = order >= 0
+            left = parts.remaining.gather(1, order.clamp_min(0)) > 0
+            pending = valid & left
+            has_next = pending.any(dim=1)
+            first = pending.float().argmax(dim=1)
+            target_device = order.gather(1, first[:, None]).squeeze(1).clamp_min(0)
+            switched = target_device != current
+            dwell = torch.where(switched, 0.0, dwell)
+            current = torch.where(has_next, target_device, -1)
+            tour_time = self._remaining_tour_time(parts, order, pending, size)
+            spare_energy = usable - self.cruise_power * tour_time - self.planner.energy_allowance
+            slack = torch.minimum(
+                time_left - tour_time - self.planner.time_margin, spare_energy / self.loiter_power
+            )
+            share = slack.clamp_min(0.0) / pending.sum(dim=1).clamp_min(1)
+            give_up = has_next & (dwell > share)
+            if not bool(give_up.any()):
+                break
+            order[rows[give_up], first[give_up]] = -1
+        device_offset = parts.device_offset[rows, target_device] * size
 
         # go home when the time or energy left is close to what the direct flight needs
         home_offset = parts.to_destination * size
@@ -210,8 +260,6 @@ class IoTPlannerPolicy:
         # direct flight + the turn onto it at the acceleration limit
         turn = _wrap(torch.atan2(home_offset[:, 1], home_offset[:, 0]) - heading).abs()
         home_time = home_offset.norm(dim=-1) / self.cruise + turn * speed / task.acceleration_limit
-        time_left = parts.time_left * task.max_flight_time
-        usable = parts.energy * task.initial_energy - task.energy_reserve
         # (+ the kinetic energy back to cruise speed: the model charges speed-ups)
         speed_up = 0.5 * self.aircraft.mass * (self.cruise**2 - speed.square()).clamp_min(0.0)
         home_energy = self.cruise_power * home_time + speed_up + self.planner.energy_allowance
@@ -221,8 +269,9 @@ class IoTPlannerPolicy:
         homing = homing | must_go | ~has_next
         offset = torch.where(homing[:, None], home_offset, device_offset)
 
-        in_range = parts.rate[torch.arange(n), target_device] > 0
+        in_range = parts.rate[rows, target_device] > 0
         loiter = ~homing & in_range
+        dwell = dwell + torch.where(loiter, task.agent_dt, 0.0)
         speed_target = torch.where(loiter, self.planner.loiter_speed, self.cruise)
 
         limit = 0.98 * task.acceleration_limit  # a small margin below the mission's limit
@@ -245,14 +294,14 @@ class IoTPlannerPolicy:
         # Inside the mission's acceleration limit: the speed change takes up to 60 % of it
         # first (slowing down is what tightens a turn), the turn the rest.
         # A large heading change is flown slowly, in a tight turn: a point inside the circle
-        # of that turn is within its radius of the circle, so with loiter_speed^2 /
+        # of that turn is within its radius of the circle, so with turn_speed^2 /
         # acceleration_limit below the destination radius the turn always reaches it.
         slow = error.abs() > self.planner.slow_turn_angle
-        speed_target = torch.where(slow, self.planner.loiter_speed, speed_target)
+        speed_target = torch.where(slow, self.planner.turn_speed, speed_target)
         along = (self.planner.speed_gain * (speed_target - speed)).clamp(-0.6 * limit, 0.6 * limit)
         lateral_max = (limit**2 - along.square()).sqrt()
         lateral = torch.maximum(torch.minimum(lateral, lateral_max), -lateral_max)
         accel = torch.stack([along, lateral], dim=-1)
         path = (accel / self.aircraft.max_acceleration).clamp(-1.0, 1.0)
         allocation = greedy_allocation_from_obs(obs, task)
-        return {"path": path, "allocation": allocation}, (order, homing)
+        return {"path": path, "allocation": allocation}, (order, homing, current, dwell)

@@ -1,6 +1,7 @@
 """Env throughput measurement behind ``uavrl bench env``.
 
-Steps a task with uniform random actions and reports agent steps per second summed over
+Steps a task with uniform random actions (hybrid tasks: a uniform path and a uniform
+allocation) and reports agent steps per second summed over
 sub-envs (one ``env.step`` of N envs counts N), after a warm-up, with the process's peak
 resident memory.
 """
@@ -13,6 +14,7 @@ import time
 from dataclasses import dataclass
 from typing import Any
 
+import gymnasium as gym
 import torch
 
 from uavrl import TASKS
@@ -49,6 +51,10 @@ def make_task_env(task: str, num_envs: int, device: str = "cpu", **kwargs: Any):
         from uavrl.tasks.attitude_tracking import AttitudeTrackingEnv
 
         return AttitudeTrackingEnv(num_envs=num_envs, device=device, **kwargs)
+    if task == "iot-collection":
+        from uavrl.tasks.iot_collection import IoTCollectionEnv
+
+        return IoTCollectionEnv(num_envs=num_envs, device=device, **kwargs)
     raise ValueError(f"task {task!r} has no batched env yet")
 
 
@@ -68,10 +74,20 @@ def measure_env_throughput(
     env = make_task_env(task, num_envs, device, **kwargs)
     env.reset(seed=seed)
     gen = torch.Generator(device=env.device).manual_seed(seed)
-    shape = (num_envs, *env.single_action_space.shape)
+    space = env.single_action_space
 
-    def act() -> torch.Tensor:
+    def uniform(shape: tuple[int, ...]) -> torch.Tensor:
         return torch.rand(shape, generator=gen, device=env.device) * 2.0 - 1.0
+
+    def act() -> Any:
+        if isinstance(space, gym.spaces.Dict):  # hybrid: path Box + MultiDiscrete allocation
+            nvec = torch.as_tensor(space["allocation"].nvec, device=env.device)
+            choice = torch.rand((num_envs, len(nvec)), generator=gen, device=env.device)
+            return {
+                "path": uniform((num_envs, *space["path"].shape)),
+                "allocation": (choice * nvec).long(),
+            }
+        return uniform((num_envs, *space.shape))
 
     for _ in range(10):
         env.step(act())
