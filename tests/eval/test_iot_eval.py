@@ -1,0 +1,123 @@
+"""The IoT protocol and its CLI: per-layout means, the JSON schema, reports, bad input."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from uavrl.cli import main
+from uavrl.controllers.iot_planner import IoTPlannerPolicy
+from uavrl.eval.iot_collection import (
+    IoTEvalConfig,
+    evaluate_layouts,
+    layout_seed,
+    run_layout,
+    write_report,
+)
+from uavrl.tasks.iot_collection import IoTCollectionEnv
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+class StraightGreedy:
+    """Fly straight to the destination (zero path) with the env's greedy allocation."""
+
+    def initial_state(self, n):
+        return None
+
+    def act(self, obs, state):
+        return torch.zeros(obs.shape[0], 2), state
+
+
+def test_layout_means_equal_a_plain_loop_over_episodes():
+    """The protocol's mean equals the mean of each row's own first episode, stepped by hand."""
+    episodes = 3
+    result = run_layout(StraightGreedy(), {"allocation_mode": "greedy"}, "A", episodes)
+    env = IoTCollectionEnv(num_envs=episodes, layout="A", allocation_mode="greedy")
+    env.reset(seed=layout_seed("A"))
+    fractions = [None] * episodes
+    for _ in range(env.config.max_steps + 1):
+        _, _, _, _, info = env.step(torch.zeros(episodes, 2))
+        if "episode" in info:
+            for row in info["_episode"].nonzero().flatten().tolist():
+                if fractions[row] is None:
+                    fractions[row] = float(info["episode"]["data_fraction"][row])
+        if all(f is not None for f in fractions):
+            break
+    assert result.means["data_fraction"] == pytest.approx(sum(fractions) / episodes, rel=1e-6)
+    assert result.means["reached_destination"] == 1.0  # straight flight always arrives
+    # the first episode's path starts at the start corner and ends within the destination radius
+    assert result.path[0] == pytest.approx(list(env.config.start))
+    end = torch.tensor(result.path[-1])
+    assert float((end - torch.tensor(env.config.destination)).norm()) < 100.0
+
+
+def test_evaluation_is_reproducible_and_uses_evaluation_seeds():
+    assert layout_seed("A") >= 1_000_000 and len({layout_seed(x) for x in "ABCD"}) == 4
+    config = IoTEvalConfig(layouts=("C",), episodes=2)
+    first = evaluate_layouts(IoTPlannerPolicy(), {}, config, progress=False)
+    second = evaluate_layouts(IoTPlannerPolicy(), {}, config, progress=False)
+    assert first["C"].means == second["C"].means
+
+
+def test_bad_eval_config_names_the_problem():
+    with pytest.raises(ValueError, match="unknown layout 'E'"):
+        IoTEvalConfig(layouts=("A", "E")).validate()
+    with pytest.raises(ValueError, match="episodes"):
+        IoTEvalConfig(episodes=0).validate()
+
+
+def test_smoke_report_files(tmp_path):
+    config = IoTEvalConfig(layouts=("A", "D"), episodes=2)
+    results = {"planner": evaluate_layouts(IoTPlannerPolicy(), {}, config, progress=False)}
+    report = write_report(results, tmp_path, sweeps={"num_channels": {1: 1e8, 2: 2e8}})
+    assert report.is_file()
+    for name in ("results.csv", "results.json", "data_per_layout.png", "flight_paths.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    payload = json.loads((tmp_path / "results.json").read_text())
+    assert set(payload["methods"]["planner"]["layouts"]) == {"A", "D"}
+
+
+def test_cli_eval_json_schema(capsys):
+    assert main(["eval", "iot-collection", "--policy", "planner", "--layouts", "A,B",
+                 "--episodes", "2", "--json"]) == 0  # fmt: skip
+    payload = json.loads(capsys.readouterr().out)
+    for layout in ("A", "B"):
+        means = payload["layouts"][layout]
+        for key in ("data_fraction", "energy_used_j", "reached_destination"):
+            assert isinstance(means[key], float)
+        assert 0.0 < means["data_fraction"] <= 1.0
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["eval", "iot-collection", "--policy", "planner", "--layouts", "A,Q"], "unknown layout"),
+        (["eval", "iot-collection", "--policy", "planner", "--episodes", "0"], "episodes"),
+        (["eval", "iot-collection", "--policy", "shipped:nope"], "no shipped policy 'nope'"),
+        (["train", "iot-collection", "--algo", "ppo"], "unknown algorithm 'ppo' for iot"),
+        (["train", "iot-collection", "--algo", "lstm-hppo", "--num-devices", "0"], "num_devices"),
+        (["train", "iot-collection", "--algo", "lstm-hppo", "--num-channels", "0"], "num_channels"),
+        (["train", "iot-collection", "--algo", "mlp-hppo", "--layout", "Z"], "layout"),
+    ],
+)
+def test_bad_arguments_exit_2(args, message, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_urban_pursuit_checkpoint_is_refused_for_iot(capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["eval", "iot-collection", "--policy", "shipped:ddpg-sensing", "--episodes", "1"])
+    assert exc.value.code == 2
+    assert "not IoT" in capsys.readouterr().err
