@@ -136,11 +136,18 @@ def test_reset_observation_matches_state_by_hand():
     torch.testing.assert_close(
         parts.device_offset, ((devices[..., :2] - start.double()) / L).float()
     )
-    assert torch.equal(parts.remaining, torch.ones(8, 10))
     # rate by hand: single-channel rate, zero beyond the 250 m link distance
     rate = achievable_rate(uav, devices)
     dist = (uav[:, None, :] - devices).norm(dim=-1)
     rate = torch.where(dist <= 250.0, rate, torch.zeros_like(rate))
+    # remaining data (all full at reset) is reported only over a link by default ...
+    assert torch.equal(parts.remaining, (dist <= 250.0).float())
+    assert 0 < int((dist <= 250.0).sum()) < 80  # both cases occur
+    # ... and everywhere with the oracle view
+    full = IoTCollectionEnv(8, layout="random", data_visibility="full")
+    full_obs, _ = full.reset(seed=5)
+    assert torch.equal(split_observation(full_obs, 10).remaining, torch.ones(8, 10))
+    torch.testing.assert_close(full_obs[:, :28], obs[:, :28])
     below = float(achievable_rate(uav[:1], uav[:1, None, :] + torch.tensor([0.0, 0.0, 100.0])))
     assert below == pytest.approx(6.1301517e6, rel=1e-7)  # straight above at 100 m
     torch.testing.assert_close(parts.rate, (rate / below).float(), rtol=1e-5, atol=1e-7)
@@ -283,7 +290,8 @@ def test_greedy_mode_rejects_bad_paths():
 # ---------------------------------------------------------------- data is never corrupted
 def test_remaining_data_stays_in_bounds_and_episode_metric_is_total_minus_remaining():
     n = 8
-    env = IoTCollectionEnv(n, max_flight_time=20.0)  # episodes end within the 64 steps
+    # episodes end within the 64 steps; the oracle view shows every device's remaining data
+    env = IoTCollectionEnv(n, max_flight_time=20.0, data_visibility="full")
     env.reset(seed=3)
     gen = torch.Generator().manual_seed(1)
     running = torch.zeros(n, dtype=F64)  # bits collected this episode, step by step
@@ -494,6 +502,7 @@ def test_mixed_layout_draws_fixed_layouts():
         ({"layout": "Z"}, "layout"),
         ({"data_volume_max": 50e6}, "data_volume_max"),
         ({"allocation_mode": "human"}, "allocation_mode"),
+        ({"data_visibility": "psychic"}, "data_visibility"),
         ({"energy_reserve": 20_000.0}, "energy_reserve"),
         ({"region_size": -1.0}, "region_size"),
         ({"num_devcies": 3}, "unknown IoTCollection option"),

@@ -154,9 +154,12 @@ class PlannerConfig:
 class IoTPlannerPolicy:
     """``Policy`` for ``IoTCollection-v0`` (AGENT allocation mode); see the module docstring.
 
-    State: ``(order, homing)``: ``order`` (N, D) int64 tour (device indices, -1 padded) and
-    ``homing`` (N,) bool. A new tour is planned for rows whose observation shows a full
-    flight time (the first step of an episode), so any evaluation loop works unchanged.
+    State: ``(order, homing, current, dwell, known)``: ``order`` (N, D) int64 tour (device
+    indices, -1 padded), ``homing`` (N,) bool, ``current`` (N,) the device being served,
+    ``dwell`` (N,) s spent circling it, ``known`` (N, D) each device's remaining-data fraction
+    as last reported over its link (1 until then). A new tour is planned for rows whose
+    observation shows a full flight time (the first step of an episode), so any evaluation
+    loop works unchanged.
     """
 
     def __init__(self, config: PlannerConfig | None = None) -> None:
@@ -176,7 +179,8 @@ class IoTPlannerPolicy:
         order = torch.full((num_envs, self.task.num_devices), -1, dtype=torch.long)
         homing = torch.zeros(num_envs, dtype=torch.bool)
         current = torch.full((num_envs,), -1, dtype=torch.long)
-        return order, homing, current, torch.zeros(num_envs)
+        known = torch.ones(num_envs, self.task.num_devices)
+        return order, homing, current, torch.zeros(num_envs), known
 
     def _remaining_tour_time(self, parts, order, pending, size) -> torch.Tensor:
         """Seconds at cruise speed from the UAV through the pending devices of the tour (in
@@ -193,13 +197,13 @@ class IoTPlannerPolicy:
         length = length + (parts.to_destination * size - previous).norm(dim=-1)
         return length / self.cruise
 
-    def _plan(self, parts, rows: torch.Tensor, order: torch.Tensor) -> None:
+    def _plan(self, known, parts, rows: torch.Tensor, order: torch.Tensor) -> None:
         size = self.task.region_size
         for row in rows.tolist():
             position = parts.position[row].numpy() * size
             devices = position + parts.device_offset[row].numpy() * size
             destination = position + parts.to_destination[row].numpy() * size
-            pending = np.flatnonzero(parts.remaining[row].numpy() > 0)
+            pending = np.flatnonzero(known[row].numpy() > 0)
             tour = pending[plan_tour(position, devices[pending], destination)]
             order[row] = -1
             order[row, : len(tour)] = torch.as_tensor(tour, dtype=torch.long)
@@ -209,17 +213,16 @@ class IoTPlannerPolicy:
         task, size = self.task, self.task.region_size
         obs = obs.detach().cpu().float()
         n = obs.shape[0]
-        order, homing, current, dwell = state if state is not None else self.initial_state(n)
-        order, homing, current, dwell = (
-            order.clone(),
-            homing.clone(),
-            current.clone(),
-            dwell.clone(),
-        )
+        state = state if state is not None else self.initial_state(n)
+        order, homing, current, dwell, known = (s.clone() for s in state)
         parts = split_observation(obs, task.num_devices)
         fresh = parts.time_left > 1.0 - 1e-6
+        # Remember each device's remaining data as last reported over its link (the task may
+        # show it only while linked); unknown devices count as full.
+        known[fresh] = 1.0
+        known = torch.where(parts.rate > 0, parts.remaining, known)
         if bool(fresh.any()):
-            self._plan(parts, fresh.nonzero().squeeze(-1), order)
+            self._plan(known, parts, fresh.nonzero().squeeze(-1), order)
             homing[fresh] = False
             current[fresh] = -1
             dwell[fresh] = 0.0
@@ -232,7 +235,7 @@ class IoTPlannerPolicy:
         # the devices still pending) is spent circling it
         for _ in range(2):  # at most one give-up per step, then the next device is chosen
             valid = order >= 0
-            left = parts.remaining.gather(1, order.clamp_min(0)) > 0
+            left = known.gather(1, order.clamp_min(0)) > 0
             pending = valid & left
             has_next = pending.any(dim=1)
             first = pending.float().argmax(dim=1)
@@ -304,4 +307,4 @@ class IoTPlannerPolicy:
         accel = torch.stack([along, lateral], dim=-1)
         path = (accel / self.aircraft.max_acceleration).clamp(-1.0, 1.0)
         allocation = greedy_allocation_from_obs(obs, task)
-        return {"path": path, "allocation": allocation}, (order, homing, current, dwell)
+        return {"path": path, "allocation": allocation}, (order, homing, current, dwell, known)

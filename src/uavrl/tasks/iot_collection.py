@@ -41,10 +41,18 @@ observation slice     size   meaning (scale)
 ``[6]``               1      remaining energy / initial energy (above 1 after slowing down)
 ``[7]``               1      flight time left / max_flight_time
 ``[8:8+2D]``          2D     device minus UAV position / L, device-major (n0, e0, n1, ...)
-``[8+2D:8+3D]``       D      remaining data / the device's initial data, in [0, 1]
+``[8+2D:8+3D]``       D      remaining data / the device's initial data, in [0, 1]; with
+                             ``data_visibility=linked`` (default) only while the device is
+                             linked, 0 elsewhere
 ``[8+3D:8+4D]``       D      current single-channel rate / ``rate_scale`` (0 out of range)
 ``[8+4D:8+5D]``       D      availability mask: 1 if the device has data left and a link
 ====================  =====  ======================================================
+
+Partial observability (``data_visibility``, default ``linked``): a device reports how much
+data it still holds only over its link, so out of link range its remaining data reads 0 (the
+UAV knows every device's position from mission planning). What was collected from a device
+earlier, and so whether it is worth going back, must be remembered: the reason for the line's
+LSTM. ``full`` shows every device's remaining data always (a Markov observation).
 
 The last ``D`` entries are the availability mask of :mod:`uavrl.core.hybrid`: hybrid-action
 agents read it to mask their allocation heads.
@@ -141,6 +149,15 @@ class Layout(enum.StrEnum):
 FIXED_LAYOUTS = (Layout.A, Layout.B, Layout.C, Layout.D)
 
 
+class DataVisibility(enum.StrEnum):
+    """What the UAV knows of each device's remaining data."""
+
+    LINKED = "linked"
+    """Only while the device is linked (it reports its buffer over the link); 0 elsewhere."""
+    FULL = "full"
+    """Always (an oracle view: the observation is then Markov)."""
+
+
 class AllocationMode(enum.StrEnum):
     """Who allocates the channels."""
 
@@ -162,6 +179,8 @@ class IoTCollectionConfig:
     """Device layout: A, B, C, D, random, or mixed (one of A-D per episode)."""
     allocation_mode: AllocationMode = AllocationMode.AGENT
     """agent: the action allocates channels; greedy: the env allocates by rate."""
+    data_visibility: DataVisibility = DataVisibility.LINKED
+    """linked: remaining data observed only while a device is linked; full: always."""
     strict_allocation: bool = False
     """Reject an allocation that gives one device two channels instead of resolving it."""
     region_size: float = 1000.0
@@ -225,6 +244,11 @@ class IoTCollectionConfig:
         if not isinstance(self.layout, Layout):
             raise ValueError(
                 f"layout must be one of {[m.value for m in Layout]}, got {self.layout!r}"
+            )
+        if not isinstance(self.data_visibility, DataVisibility):
+            raise ValueError(
+                f"data_visibility must be one of {[m.value for m in DataVisibility]}, "
+                f"got {self.data_visibility!r}"
             )
         if not isinstance(self.allocation_mode, AllocationMode):
             raise ValueError(
@@ -298,6 +322,7 @@ def config_from_kwargs(config: IoTCollectionConfig | None, kwargs: dict[str, Any
     kwargs = dict(kwargs)
     _enum_field(kwargs, "layout", Layout)
     _enum_field(kwargs, "allocation_mode", AllocationMode)
+    _enum_field(kwargs, "data_visibility", DataVisibility)
     known = set(IoTCollectionConfig.__dataclass_fields__)
     unknown = sorted(set(kwargs) - known)
     if unknown:
@@ -692,7 +717,10 @@ class IoTCollectionEnv(BatchedEnv):
         xy = self.state.position[:, :2]
         rel = (self.device_position[..., :2] - xy[:, None, :]) / size
         remaining = (self.remaining_data / self.initial_data).float()
-        available = (self.rates > 0) & (self.remaining_data > 0)
+        linked = self.rates > 0
+        if cfg.data_visibility is DataVisibility.LINKED:
+            remaining = torch.where(linked, remaining, 0.0)
+        available = linked & (self.remaining_data > 0)
         return torch.cat(
             [
                 xy / size,

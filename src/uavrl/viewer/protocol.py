@@ -6,6 +6,10 @@ server also carry ``"v": PROTOCOL_VERSION``. The full schema is documented in
 not text, larger than :data:`MAX_MESSAGE_BYTES`, not a JSON object, of an unknown type, or
 with a missing, extra or ill-typed field raises :class:`MessageError`, which the server turns
 into an ``error`` reply while the connection and the simulation go on.
+
+The logical movement keys of an ``input`` message depend on the task being played (each
+:class:`uavrl.viewer.tasks.ViewerTask` names its own); :func:`play_messages` builds the play
+schema for one key set, and :data:`PLAY_MESSAGES` is urban pursuit's.
 """
 
 from __future__ import annotations
@@ -21,24 +25,30 @@ WS_MAX_SIZE = 65536
 """Hard WebSocket frame limit: a larger frame closes that connection (code 1009)."""
 
 MOVE_KEYS = ("forward", "back", "left", "right", "up", "down")
-"""Logical movement keys a client may report as held (see docs/viewer.md for the key map)."""
+"""Urban pursuit's logical movement keys (see docs/viewer.md for every task's key map)."""
 
-# type -> {field: (validator name, required)}
-_PLAY_TYPES: dict[str, dict[str, tuple[str, bool]]] = {
-    "input": {"held": ("keys", True), "seq": ("count", False), "t": ("number", False)},
-    "pause": {"paused": ("bool", False)},
-    "reset": {},
-    "release": {},
-    "ping": {"t": ("number", False)},
-}
-_REPLAY_TYPES: dict[str, dict[str, tuple[str, bool]]] = {
+Schema = dict[str, dict[str, tuple[str | tuple[str, ...], bool]]]
+"""type -> {field: (validator, required)}; a tuple validator is the allowed key names."""
+
+
+def play_messages(keys: tuple[str, ...] = MOVE_KEYS) -> Schema:
+    """The play-mode schema whose ``input`` messages may hold the logical ``keys``."""
+    return {
+        "input": {"held": (tuple(keys), True), "seq": ("count", False), "t": ("number", False)},
+        "pause": {"paused": ("bool", False)},
+        "reset": {},
+        "release": {},
+        "ping": {"t": ("number", False)},
+    }
+
+
+PLAY_MESSAGES = play_messages(MOVE_KEYS)
+REPLAY_MESSAGES: Schema = {
     "play": {},
     "pause": {"paused": ("bool", False)},
     "seek": {"index": ("count", True)},
     "ping": {"t": ("number", False)},
 }
-PLAY_MESSAGES = _PLAY_TYPES
-REPLAY_MESSAGES = _REPLAY_TYPES
 
 
 class MessageError(ValueError):
@@ -50,7 +60,18 @@ class MessageError(ValueError):
         self.detail = detail
 
 
-def _check(name: str, kind: str, value: Any) -> Any:
+def _check(name: str, kind: str | tuple[str, ...], value: Any) -> Any:
+    if isinstance(kind, tuple):  # a set of held keys, each one of ``kind``
+        if not isinstance(value, list) or len(value) > len(kind):
+            raise MessageError(
+                "bad_field", f"{name!r} must be a list of at most {len(kind)} key names"
+            )
+        for key in value:
+            if not isinstance(key, str) or key not in kind:
+                raise MessageError(
+                    "bad_field", f"unknown key {key!r} in {name!r}; known: {list(kind)}"
+                )
+        return sorted(set(value))
     if kind == "bool":
         if not isinstance(value, bool):
             raise MessageError("bad_field", f"{name!r} must be true or false")
@@ -65,21 +86,10 @@ def _check(name: str, kind: str, value: Any) -> Any:
         if not math.isfinite(value):
             raise MessageError("bad_field", f"{name!r} must be finite")
         return float(value)
-    if kind == "keys":
-        if not isinstance(value, list) or len(value) > len(MOVE_KEYS):
-            raise MessageError(
-                "bad_field", f"{name!r} must be a list of at most {len(MOVE_KEYS)} key names"
-            )
-        for key in value:
-            if key not in MOVE_KEYS:
-                raise MessageError(
-                    "bad_field", f"unknown key {key!r} in {name!r}; known: {list(MOVE_KEYS)}"
-                )
-        return sorted(set(value))
     raise AssertionError(kind)
 
 
-def parse_message(raw: str | bytes, schema: dict[str, dict[str, tuple[str, bool]]]) -> dict:
+def parse_message(raw: str | bytes, schema: Schema) -> dict:
     """Validate one client message against ``schema``; return it as a clean dict.
 
     Raises:

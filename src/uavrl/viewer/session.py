@@ -1,29 +1,32 @@
 """Play and replay sessions: the simulation side of the viewer, free of any networking.
 
-A :class:`PlaySession` owns one ``UrbanPursuitEnv(num_envs=1)`` and a ``Policy`` (or none) and
-advances one agent step per :meth:`PlaySession.tick`, blending in the human's keyboard command.
-A :class:`ReplaySession` walks the frames of a recording. The server (``server.py``) calls
-``tick`` at the agent rate and broadcasts what it returns.
+A :class:`PlaySession` owns one task env (``num_envs=1``, built by the task's
+:class:`~uavrl.viewer.tasks.ViewerTask`: urban pursuit, attitude tracking or IoT collection)
+and a ``Policy``, and advances one agent step per :meth:`PlaySession.tick`, blending in the
+human's keyboard command. A :class:`ReplaySession` walks the frames of a recording. The server
+(``server.py``) calls ``tick`` at the task's viewer rate and broadcasts what it returns.
 
 Human blending (see docs/viewer.md). The line's paper configures "the force exerted through
 keyboard input ... to be 1.25 times the force with which the drone moves autonomously". With
-normalised velocity actions in [-1, 1] per axis the agent's full authority on an axis is 1, so
-the human's held keys give a per-axis vector ``h`` in {-1, 0, 1}^3 (NED) and::
+normalised actions in [-1, 1] per axis the agent's full authority on an axis is 1, so the
+human's held keys give a per-axis vector ``h`` in {-1, 0, 1}^n over the task's keyed axes
+(urban pursuit: the NED velocity command; attitude tracking: elevator, aileron, rudder; IoT:
+the path command along and across the velocity) and::
 
     command = clip(agent_action + HUMAN_AUTHORITY * h, -1, 1),   HUMAN_AUTHORITY = 1.25
 
 On an axis the human pushes, the sum has the human's sign whatever the agent does (the agent
 contributes at most 1 < 1.25), so the human always wins that axis; axes the human leaves alone
-stay the agent's (it keeps, say, its altitude while the person steers sideways). The first
-movement key latches control to the human (one intervention starts); Esc (``release``) hands it
-back and ends the intervention; an episode's end also ends it. Forward/back/left/right are in
-the drone's heading frame, which is world north/east because the task holds yaw north.
+stay the agent's (it keeps, say, its altitude while the person steers sideways, or its
+throttle and channel allocation). The first movement key latches control to the human (one
+intervention starts); Esc (``release``) hands it back and ends the intervention; an episode's
+end also ends it. In urban pursuit forward/back/left/right are in the drone's heading frame,
+which is world north/east because the task holds yaw north.
 """
 
 from __future__ import annotations
 
 import enum
-import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,70 +35,20 @@ import numpy as np
 import torch
 
 from uavrl.core.hitl import HUMAN_AUTHORITY, blend
-from uavrl.tasks.urban_pursuit import ENV_ID, UrbanPursuitEnv
-from uavrl.viewer.protocol import MOVE_KEYS, MessageError
-
-# Logical key -> (NED axis, sign). Up is climb, i.e. negative down velocity.
-_KEY_AXES: dict[str, tuple[int, float]] = {
-    "forward": (0, 1.0),
-    "back": (0, -1.0),
-    "right": (1, 1.0),
-    "left": (1, -1.0),
-    "down": (2, 1.0),
-    "up": (2, -1.0),
-}
-assert set(_KEY_AXES) == set(MOVE_KEYS)
+from uavrl.viewer.protocol import REPLAY_MESSAGES, MessageError, play_messages
+from uavrl.viewer.tasks import UrbanPursuitTask, ViewerTask, make_task
 
 
 class Control(enum.Enum):
-    """Who commands the drone."""
+    """Who commands the vehicle."""
 
     AGENT = "agent"
     HUMAN = "human"
 
 
 def human_vector(held: list[str] | tuple[str, ...] | set[str]) -> np.ndarray:
-    """Per-axis human command in {-1, 0, 1}^3, NED, from held logical keys (opposites cancel)."""
-    h = np.zeros(3, dtype=np.float32)
-    for key in held:
-        axis, sign = _KEY_AXES[key]
-        h[axis] += sign
-    return h
-
-
-class HoverPolicy:
-    """The agent of ``--policy none``: always commands zero velocity (hold position)."""
-
-    def initial_state(self, num_envs: int) -> None:
-        return None
-
-    def act(self, obs: torch.Tensor, state: Any) -> tuple[torch.Tensor, Any]:
-        return torch.zeros(obs.shape[0], 3, dtype=obs.dtype, device=obs.device), state
-
-
-def resolve_play_policy(spec: str | None):
-    """``None``/``"none"`` -> (HoverPolicy, "none (hover)", {}); otherwise ``resolve_policy``."""
-    if spec is None or spec == "none":
-        return HoverPolicy(), "none (hover)", {}
-    from uavrl.eval.policies import resolve_policy
-
-    resolved = resolve_policy(spec)
-    return resolved.policy, resolved.label, dict(resolved.env_kwargs)
-
-
-def _r(values: Any, digits: int = 3) -> Any:
-    if isinstance(values, list):
-        return [_r(v, digits) for v in values]
-    if isinstance(values, float):
-        return round(values, digits) if math.isfinite(values) else None
-    return values
-
-
-def _outcome(episode: dict[str, torch.Tensor]) -> str:
-    for name in ("success", "collision", "too_far"):
-        if float(episode[name][0]) > 0.5:
-            return name
-    return "timeout"
+    """Urban pursuit's human command in {-1, 0, 1}^3, NED, from held logical keys."""
+    return UrbanPursuitTask.human_vector(held)
 
 
 @dataclass
@@ -109,17 +62,25 @@ class Interventions:
         return {"count": self.count, "duration": round(self.duration, 4)}
 
 
-@dataclass
 class Stats:
-    episodes: int = 0
-    success: int = 0
-    collision: int = 0
-    too_far: int = 0
-    timeout: int = 0
-    reset: int = 0
+    """Finished episodes and the count of each outcome (the task's outcomes and ``reset``)."""
+
+    def __init__(self, outcomes: tuple[str, ...]) -> None:
+        self.episodes = 0
+        self.counts = {name: 0 for name in (*outcomes, "reset")}
+
+    def add(self, outcome: str) -> None:
+        self.episodes += 1
+        self.counts[outcome] += 1
+
+    def __getattr__(self, name: str) -> int:  # stats.success, stats.reset, ...
+        counts = self.__dict__.get("counts", {})
+        if name in counts:
+            return counts[name]
+        raise AttributeError(name)
 
     def as_dict(self) -> dict[str, int]:
-        return dict(self.__dict__)
+        return {"episodes": self.episodes, **self.counts}
 
 
 @dataclass
@@ -141,22 +102,36 @@ class PlaySession:
     """Live play: one env, one policy, the human's keys; one agent step per :meth:`tick`.
 
     Args:
-        policy_spec: checkpoint path, ``shipped:NAME``, a baseline name, or ``None``/``"none"``.
-        density: obstacle density in percent.
+        policy_spec: the agent, per task (see :mod:`uavrl.viewer.tasks`): urban pursuit a
+            checkpoint path, ``shipped:NAME``, a baseline name or ``None``/``"none"``;
+            attitude tracking ``pid``, a path or ``none``; IoT ``planner``, a path or ``none``.
+        density: obstacle density in percent (urban pursuit only).
         seed: seed of the first reset (later episodes follow the env's generator).
+        task: CLI name (``urban-pursuit``, ``attitude-tracking``, ``iot-collection``) or
+            Gymnasium id of the task.
+        options: task options passed to the env (attitude ``change``, IoT ``layout``, ...).
     """
 
     message_types = "play"
 
-    def __init__(self, policy_spec: str | None, density: float = 80.0, seed: int | None = None):
-        self.policy, self.label, env_kwargs = resolve_play_policy(policy_spec)
-        self.env = UrbanPursuitEnv(num_envs=1, density=float(density), **env_kwargs)
+    def __init__(
+        self,
+        policy_spec: str | None,
+        density: float = 80.0,
+        seed: int | None = None,
+        task: str = "urban-pursuit",
+        options: dict[str, Any] | None = None,
+    ):
+        self.task: ViewerTask = make_task(task, policy_spec, density=density, **(options or {}))
+        self.env = self.task.env
+        self.policy, self.label = self.task.policy, self.task.label
         self.density = float(density)
-        self.rate_hz = float(self.env.config.agent_hz)
-        self.dt = 1.0 / self.rate_hz
+        self.rate_hz = float(self.task.rate_hz)
+        self.dt = float(self.task.dt)
+        self.schema = play_messages(tuple(self.task.keys))
         self.global_step = 0
         self.episode = 0
-        self.stats = Stats()
+        self.stats = Stats(self.task.outcomes)
         self.episode_log: list[dict[str, Any]] = []
         self.held: list[str] = []
         self.control = Control.AGENT
@@ -169,26 +144,20 @@ class PlaySession:
         self._reset_requested = False
         self._obs, _ = self.env.reset(seed=seed)
         self._start_episode()
-        self.last_frame = self._frame(np.zeros(3, np.float32), np.zeros(3, np.float32))
+        self.last_frame = self._neutral_frame()
 
     # ------------------------------------------------------------------ messages
     def hello(self) -> dict[str, Any]:
-        cfg = self.env.config
         return {
             "type": "hello",
             "mode": "play",
-            "task": ENV_ID,
+            "task": self.task.env_id,
             "policy": self.label,
-            "density": self.density,
-            "agent_hz": self.rate_hz,
+            "rate_hz": self.rate_hz,
+            "dt": self.dt,
             "human_authority": HUMAN_AUTHORITY,
-            "max_horizontal_speed": cfg.max_horizontal_speed,
-            "max_vertical_speed": cfg.max_vertical_speed,
-            "ray_max_range": cfg.ray_max_range,
-            "ray_directions": _r(self.env.rays.tolist(), 4),
-            "reach_radius": cfg.reach_radius,
-            "drone_radius": cfg.drone_radius,
-            "target_height": cfg.target_height,
+            "keys": list(self.task.keys),
+            **self.task.hello(),
         }
 
     def greeting(self) -> list[dict[str, Any]]:
@@ -217,7 +186,13 @@ class PlaySession:
 
     # ------------------------------------------------------------------ human input
     def set_input(self, held, seq=None, client_time_ms=None, now: float | None = None) -> None:
-        """Set the held movement keys (logical names); applied by the next agent step."""
+        """Set the held movement keys (the task's logical names); applied by the next step."""
+        unknown = sorted(set(held) - set(self.task.keys))
+        if unknown:
+            raise MessageError(
+                "bad_field", f"unknown key(s) {unknown} for {self.task.name}; known: "
+                f"{list(self.task.keys)}"
+            )  # fmt: skip
         self.held = sorted(set(held))
         t = self.input
         t.seq = t.seq + 1 if seq is None else int(seq)
@@ -243,32 +218,31 @@ class PlaySession:
             self._obs, _ = self.env.reset()
             self._start_episode()
             out.append(self.scene_message())
-            self.last_frame = self._frame(np.zeros(3, np.float32), np.zeros(3, np.float32))
+            self.last_frame = self._neutral_frame()
             out.append(self.decorate(self.last_frame))
             return out
         if self.paused:
             return [self.decorate(self.last_frame)]
         with torch.no_grad():
             action, self._policy_state = self.policy.act(self._obs, self._policy_state)
-        agent = np.clip(action[0].detach().cpu().numpy().astype(np.float32), -1.0, 1.0)
+        agent = self.task.split_action(action)
         if self.held and self.control is Control.AGENT:
             self.control = Control.HUMAN
             self.interventions.count += 1
-        human = human_vector(self.held) if self.control is Control.HUMAN else np.zeros(3, "f4")
-        command = blend(agent, human) if self.control is Control.HUMAN else agent
+        human = self.task.human_vector(self.held) if self.control is Control.HUMAN else None
+        command = blend(agent, human) if human is not None else agent
         self._applied_input()
-        self._obs, _, _, _, info = self.env.step(torch.from_numpy(command)[None])
+        self._obs, _, _, _, info = self.env.step(self.task.join_action(command, action))
         self.global_step += 1
         if self.control is Control.HUMAN:
             self.interventions.duration += self.dt
         if info.get("_episode") is not None and bool(info["_episode"][0]):
             episode = info["episode"]
-            outcome = _outcome(episode)
-            out += self._end_episode(outcome, episode)
+            out += self._end_episode(self.task.outcome(episode), episode)
             # The env already reset itself (same-step autoreset): obs is the new episode's.
             self._start_episode()
             out.append(self.scene_message())
-        self.last_frame = self._frame(command, agent, human)
+        self.last_frame = self._frame(command, agent, human, info)
         out.append(self.decorate(self.last_frame))
         return out
 
@@ -300,8 +274,7 @@ class PlaySession:
             self.recorder.scene(self.episode, self._scene)
 
     def _end_episode(self, outcome: str, episode: dict[str, torch.Tensor] | None):
-        self.stats.episodes += 1
-        setattr(self.stats, outcome, getattr(self.stats, outcome) + 1)
+        self.stats.add(outcome)
         self.last_outcome = outcome
         record: dict[str, Any] = {
             "episode": self.episode,
@@ -309,10 +282,7 @@ class PlaySession:
             "interventions": self.interventions.as_dict(),
         }
         if episode is not None:
-            for key in ("return", "length", "time_to_target", "path_length", "buildings"):
-                value = float(episode[key][0])
-                record[key] = round(value, 4) if math.isfinite(value) else None
-            record["length"] = int(episode["length"][0])
+            record.update(self.task.record(episode))
         else:
             record["length"] = int(self.env.episode_length[0])
         self.episode_log.append(record)
@@ -322,32 +292,23 @@ class PlaySession:
             self.on_episode(record)
         return [{"type": "episode", "record": record}]
 
-    def _frame(self, command, agent, human=None) -> dict[str, Any]:
-        state = self.env.frame(0)
-        cfg = self.env.config
-        scale = np.array(
-            [cfg.max_horizontal_speed, cfg.max_horizontal_speed, cfg.max_vertical_speed]
-        )
-        position = np.asarray(state["drone_position"])
-        target = np.asarray(state["target_position"])
+    def _neutral_frame(self) -> dict[str, Any]:
+        neutral = self.task.neutral()
+        return self._frame(neutral, neutral, None, None)
+
+    def _frame(self, command, agent, human, info) -> dict[str, Any]:
+        step = int(self.env.episode_length[0])
+        human = human if human is not None else np.zeros(self.task.human_axes)
         frame = {
             "type": "frame",
             "episode": self.episode,
-            "step": int(self.env.episode_length[0]),
-            "time": round(int(self.env.episode_length[0]) * self.dt, 4),
-            "drone_position": _r(state["drone_position"]),
-            "drone_quaternion": _r(state["drone_quaternion"], 4),
-            "drone_velocity": _r(state["drone_velocity"]),
-            "target_position": _r(state["target_position"]),
-            "ray_distance": _r(state["ray_distance"], 2),
-            "ray_kind": state["ray_kind"],
-            "command": _r([float(c) for c in command], 4),
-            "command_velocity": _r([float(c) for c in np.asarray(command) * scale], 4),
-            "agent_action": _r([float(c) for c in agent], 4),
-            "human_input": [int(v) for v in (human if human is not None else np.zeros(3))],
+            "step": step,
+            "time": round(step * self.dt, 4),
+            **self.task.frame_fields(command, info),
+            "command": _round([float(c) for c in command]),
+            "agent_action": _round([float(c) for c in agent]),
+            "human_input": [int(v) for v in human],
             "control": self.control.value,
-            "distance": round(float(np.linalg.norm(target - position)), 3),
-            "speed": round(float(np.linalg.norm(state["drone_velocity"])), 3),
             "interventions": self.interventions.as_dict(),
             "stats": self.stats.as_dict(),
             "outcome": self.last_outcome,
@@ -368,6 +329,10 @@ class PlaySession:
         }
 
 
+def _round(values: list[float], digits: int = 4) -> list[float | None]:
+    return [round(v, digits) if np.isfinite(v) else None for v in values]
+
+
 class ReplaySession:
     """Replay of a recording: play, pause and seek over its frames at the agent rate."""
 
@@ -377,7 +342,9 @@ class ReplaySession:
         if not recording.frames:
             raise ValueError("the recording holds no frames")
         self.recording = recording
-        self.rate_hz = float(recording.header.get("agent_hz", 30.0))
+        header = recording.header
+        self.rate_hz = float(header.get("rate_hz", header.get("agent_hz", 30.0)))
+        self.schema = REPLAY_MESSAGES
         self.index = 0
         self.playing = True
         self._sent_episode: int | None = None
