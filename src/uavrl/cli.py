@@ -7,7 +7,9 @@
     uavrl bench env --task urban-pursuit --num-envs N [--seconds 5] [--json]
     uavrl trim --aircraft aerosonde --airspeed 25 [--json]
     uavrl play urban-pursuit --policy PATH|shipped:NAME|baseline|none [--density 80] [--port 8765]
-    uavrl record urban-pursuit --policy ... --out FILE ; uavrl replay FILE
+    uavrl play attitude-tracking --policy pid|none|PATH [--change PRESET]
+    uavrl play iot-collection --policy planner|shipped:NAME|PATH|none [--layout A|B|C|D|...]
+    uavrl record TASK --policy ... --out FILE ; uavrl replay FILE
     uavrl score attitude --controller pid|PATH [--episodes 50] [--change PRESET] [--json]
     uavrl demo
 
@@ -424,7 +426,30 @@ def cmd_demo(args: argparse.Namespace) -> int:
     print()
     print(markdown_table(results, 20))
     print(f"\nreport, CSV and plots: {report.parent}/")
+    _demo_iot(out / "iot", args.device)
     return 0
+
+
+def _demo_iot(out: Path, device: str) -> None:
+    """The IoT line's table: the planner and the shipped hybrid policies on layouts A-D."""
+    from uavrl.eval import iot_collection as protocol
+    from uavrl.eval.policies import resolve_policy, shipped_names
+
+    specs = ["planner"] + [
+        f"shipped:{n}" for n in ("lstm-hppo", "mlp-hppo", "ddpg-greedy") if n in shipped_names()
+    ]
+    config = protocol.IoTEvalConfig(device=device)
+    print(f"\n== IoT data collection: {', '.join(specs)} on layouts A-D, {config.episodes} "
+          "episodes each")  # fmt: skip
+    results = {}
+    for spec in specs:
+        resolved = resolve_policy(spec, task="iot-collection", device=device)
+        results[resolved.label] = protocol.evaluate_layouts(
+            resolved.policy, resolved.env_kwargs, config, resolved.label
+        )
+    report = protocol.write_report(results, out)
+    print(protocol.markdown_table(results))
+    print(f"\nreport, CSV and plots: {report.parent}/")
 
 
 def _logged_steps(progress_csv: Path) -> int:
@@ -461,26 +486,60 @@ def cmd_score(args: argparse.Namespace) -> int:
     return 0
 
 
+#: ``uavrl play`` / ``uavrl record``: the tasks the viewer shows and each one's default policy.
+PLAY_DEFAULT_POLICY = {
+    "urban-pursuit": "shipped:ddpg-sensing",
+    "attitude-tracking": "pid",
+    "iot-collection": "planner",
+}
+
+
+def _play_args(args: argparse.Namespace) -> tuple[str | None, dict[str, Any]]:
+    """Policy spec and task options of ``uavrl play`` / ``uavrl record`` (validated)."""
+    _task_id(args.task, supported=tuple(PLAY_DEFAULT_POLICY))
+    if not 0 <= args.density <= 100:
+        raise UsageError(f"--density must be in 0-100 (percent), got {args.density}")
+    options: dict[str, Any] = {}
+    for flag, value, task in (
+        ("--change", args.change, "attitude-tracking"),
+        ("--layout", args.layout, "iot-collection"),
+    ):
+        if value is None:
+            continue
+        if args.task != task:
+            raise UsageError(f"{flag} is an option of {task}, not {args.task}")
+        options[flag[2:]] = value
+    policy = args.policy or PLAY_DEFAULT_POLICY[args.task]
+    return (None if policy == "none" else policy), options
+
+
 def cmd_play(args: argparse.Namespace) -> int:
     from uavrl.viewer.server import serve_play
 
-    _task_id(args.task, supported=("urban-pursuit",))
-    if not 0 <= args.density <= 100:
-        raise UsageError(f"--density must be in 0-100 (percent), got {args.density}")
-    policy = None if args.policy == "none" else args.policy
-    serve_play(policy, args.density, args.port, host=args.host, open_browser=args.open)
+    policy, options = _play_args(args)
+    serve_play(
+        policy,
+        args.density,
+        args.port,
+        host=args.host,
+        open_browser=args.open,
+        seed=args.seed,
+        task=args.task,
+        options=options,
+    )
     return 0
 
 
 def cmd_record(args: argparse.Namespace) -> int:
     from uavrl.viewer.recording import record_episodes
 
-    _task_id(args.task, supported=("urban-pursuit",))
-    if not 0 <= args.density <= 100:
-        raise UsageError(f"--density must be in 0-100 (percent), got {args.density}")
+    policy, options = _play_args(args)
     if args.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
-    record_episodes(args.policy, args.density, args.episodes, args.out, seed=args.seed)
+    record_episodes(
+        policy, args.density, args.episodes, args.out, seed=args.seed, task=args.task,
+        options=options,
+    )  # fmt: skip
     print(f"recorded {args.episodes} episode(s) to {args.out}")
     return 0
 
@@ -598,21 +657,31 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--json", action="store_true")
     score.set_defaults(func=cmd_score)
 
-    play = sub.add_parser("play", help="fly a policy in the browser viewer; take over with keys")
-    play.add_argument("task", help="urban-pursuit")
-    play.add_argument(
-        "--policy", default="shipped:ddpg-sensing", help="PATH | shipped:NAME | baseline | none"
+    play_help = (
+        "urban-pursuit: PATH | shipped:NAME | baseline | none (default shipped:ddpg-sensing); "
+        "attitude-tracking: pid | PATH | none (default pid); "
+        "iot-collection: planner | PATH | shipped:NAME | none (default planner)"
     )
-    play.add_argument("--density", type=float, default=80.0, help="obstacle density, percent")
+    play = sub.add_parser("play", help="fly a policy in the browser viewer; take over with keys")
+    play.add_argument("task", help="urban-pursuit | attitude-tracking | iot-collection")
+    play.add_argument("--policy", default=None, help=play_help)
+    play.add_argument(
+        "--density", type=float, default=80.0, help="urban-pursuit: obstacle density, percent"
+    )
+    play.add_argument("--change", default=None, help="attitude-tracking: change preset")
+    play.add_argument("--layout", default=None, help="iot-collection: A|B|C|D|random|mixed")
+    play.add_argument("--seed", type=int, default=None, help="seed of the first episode")
     play.add_argument("--port", type=int, default=8765)
     play.add_argument("--host", default="127.0.0.1")
     play.add_argument("--open", action="store_true", help="open the page in a browser")
     play.set_defaults(func=cmd_play)
 
     record = sub.add_parser("record", help="record episodes of a policy to a replay file")
-    record.add_argument("task", help="urban-pursuit")
-    record.add_argument("--policy", default="shipped:ddpg-sensing")
+    record.add_argument("task", help="urban-pursuit | attitude-tracking | iot-collection")
+    record.add_argument("--policy", default=None, help=play_help)
     record.add_argument("--density", type=float, default=80.0)
+    record.add_argument("--change", default=None, help="attitude-tracking: change preset")
+    record.add_argument("--layout", default=None, help="iot-collection: A|B|C|D|random|mixed")
     record.add_argument("--episodes", type=int, default=3)
     record.add_argument("--seed", type=int, default=0)
     record.add_argument("--out", required=True, help="recording file to write")

@@ -146,3 +146,49 @@ def test_replay_pause_and_seek(browser, replay_server):
     finally:
         page.close()
     assert errors == []
+
+
+# ---------------------------------------------------------------- the other tasks
+TASK_PAGES = {
+    # task: (policy, HUD word, key, command axis, sign of the blended command there)
+    "attitude-tracking": ("pid", "airspeed", "ArrowUp", 0, -1),  # pitch up: elevator < 0
+    "iot-collection": ("planner", "data collected", "ArrowRight", 1, 1),  # turn right
+}
+
+
+@pytest.fixture(scope="module", params=sorted(TASK_PAGES))
+def task_server(request):
+    server = ServerThread(PlaySession(TASK_PAGES[request.param][0], seed=23, task=request.param))
+    yield request.param, server
+    server.stop()
+
+
+def canvas_pixels(page) -> np.ndarray:
+    shot = Image.open(io.BytesIO(page.locator("#view").screenshot())).convert("L")
+    return np.asarray(shot, dtype=np.float64)
+
+
+def test_task_page_draws_its_scene_and_takes_its_keys(browser, task_server):
+    task, server = task_server
+    _, word, key, axis, sign = TASK_PAGES[task]
+    session = server.handle.session
+    page, errors = open_page(browser, server.handle.url)
+    try:
+        assert page.evaluate("window.uavrl.view") == session.task.env_id
+        time.sleep(0.3)
+        pixels = canvas_pixels(page)
+        # Not blank: sky, ground grid, the vehicle, trails, devices.
+        assert pixels.std() > 10.0, pixels.std()
+        assert len(np.unique(pixels)) > 20
+        assert word in page.inner_text("#hud")
+        before = server.call(lambda: len(session.input.log))
+        page.keyboard.down(key)
+        page.wait_for_function("window.uavrl.lastFrame.control === 'human'")
+        frame = server.call(lambda: session.last_frame)
+        assert frame["control"] == "human" and sign * frame["command"][axis] > 0
+        assert server.call(lambda: len(session.input.log)) > before
+        assert errors == []
+    finally:
+        page.keyboard.up(key)
+        server.call(session.release)
+        page.close()

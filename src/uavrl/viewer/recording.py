@@ -1,18 +1,23 @@
-"""Record and replay: a compact, versioned file of per-step viewer state.
+"""Record and replay: a compact, versioned file of per-step viewer state, for every task.
 
-Format ``uavrl-recording`` version 1: gzip-compressed JSON Lines (UTF-8), one object a line.
+Format ``uavrl-recording`` version 2: gzip-compressed JSON Lines (UTF-8), one object a line.
 
-* Line 1, the header: ``{"format": "uavrl-recording", "version": 1, "task": ENV_ID,
-  "policy": label, "density": percent, "agent_hz": 30.0, "ray_directions": [...], ...}`` (the
-  play session's ``hello`` message less its ``type`` and ``mode``).
+* Line 1, the header: ``{"format": "uavrl-recording", "version": 2, "task": ENV_ID,
+  "policy": label, "rate_hz": steps per second of playback, "dt": simulated seconds per step,
+  "keys": [...], ...}`` plus the task's own hello fields (urban pursuit: ``density``,
+  ``agent_hz``, ``ray_directions``, ...; attitude: ``aircraft``, ``change``; IoT: ``layout``,
+  ``num_devices``, ...): the play session's ``hello`` message less its ``type`` and ``mode``.
 * Then, in time order, ``{"kind": "scene", "episode": k, "scene": {...}}`` when episode ``k``
-  starts (buildings in NED metres), ``{"kind": "frame", ...}`` per agent step (the viewer's
-  ``frame`` message less its live-only fields: positions in mm, rays in cm precision) and
-  ``{"kind": "episode", "record": {...}}`` when an episode ends (outcome, return, length,
-  interventions).
+  starts (the env's ``scene(0)``, with its ``task``), ``{"kind": "frame", ...}`` per agent
+  step (the viewer's ``frame`` message less its live-only fields) and ``{"kind": "episode",
+  "record": {...}}`` when an episode ends (outcome, return, length, interventions, the task's
+  metrics).
 
-A reader rejects another format or a newer version with a message naming it. About 0.1 KB
-per step after compression (60 s of flight at 30 Hz is roughly 0.2 MB).
+Version 1 (urban pursuit only, no ``rate_hz``) is still read: its task is urban pursuit and it
+replays at its ``agent_hz``. Version 2 is a new number because a version-1 reader would take
+any recording for urban pursuit. A reader rejects another format, a newer version or a task
+the viewer does not show with a message naming it. About 0.1 KB per urban-pursuit step after
+compression (60 s of flight at 30 Hz is roughly 0.2 MB).
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ from pathlib import Path
 from typing import Any
 
 FORMAT = "uavrl-recording"
-VERSION = 1
+VERSION = 2
+READABLE_VERSIONS = (1, 2)
+_V1_TASK = "uavrl/UrbanPursuit-v0"
 _LIVE_ONLY = ("type", "paused", "keys", "input_seq", "server_time", "replay")
 
 
@@ -87,12 +94,24 @@ def load_recording(path: str | os.PathLike) -> Recording:
         header = json.loads(lines[0])
     except ValueError:
         raise ValueError(f"{path}: the first line is not a JSON header") from None
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
+    if not isinstance(header, dict):
+        raise ValueError(f"{path}: the first line is not a JSON header object")
+    if header.get("format") != FORMAT:
         raise ValueError(f"{path} is not a {FORMAT} file (format {header.get('format')!r})")
-    if not isinstance(header.get("version"), int) or header["version"] > VERSION:
+    if header.get("version") not in READABLE_VERSIONS or isinstance(header["version"], bool):
         raise ValueError(
-            f"{path} has {FORMAT} version {header.get('version')!r}; this uavrl reads <= {VERSION}"
+            f"{path} has {FORMAT} version {header.get('version')!r}; this uavrl reads "
+            f"versions {', '.join(map(str, READABLE_VERSIONS))}"
         )
+    if header["version"] == 1:  # urban pursuit only, played at its agent rate
+        header.setdefault("task", _V1_TASK)
+        header.setdefault("rate_hz", header.get("agent_hz", 30.0))
+    from uavrl.viewer.tasks import task_name
+
+    try:
+        task_name(header.get("task"))
+    except ValueError as exc:
+        raise ValueError(f"{path}: {exc}") from None
     rec = Recording(header=header)
     for number, line in enumerate(lines[1:], start=2):
         try:
@@ -121,15 +140,18 @@ def record_episodes(
     out_path: str | os.PathLike,
     seed: int | None = 0,
     max_steps: int | None = None,
+    task: str = "urban-pursuit",
+    options: dict[str, Any] | None = None,
 ) -> Path:
-    """Fly ``episodes`` episodes of ``policy_spec`` (no human, as fast as the CPU allows) and
-    write them to ``out_path``; ``max_steps`` caps the total steps (for tests). Returns the path.
+    """Fly ``episodes`` episodes of ``policy_spec`` on ``task`` (no human, as fast as the CPU
+    allows) and write them to ``out_path``; ``max_steps`` caps the total steps (for tests).
+    ``task`` and ``options`` as for :class:`uavrl.viewer.session.PlaySession`. Returns the path.
     """
     from uavrl.viewer.session import PlaySession
 
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be an integer >= 1, got {episodes!r}")
-    session = PlaySession(policy_spec, density=density, seed=seed)
+    session = PlaySession(policy_spec, density=density, seed=seed, task=task, options=options)
     recorder = Recorder(session, out_path)
     steps = 0
     try:

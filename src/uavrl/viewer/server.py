@@ -8,8 +8,10 @@ are served: a path that names anything else, climbs out with ``..`` or hides an 
 separator gets 404. The server binds 127.0.0.1 unless told otherwise and, bound to loopback,
 accepts WebSocket connections only from pages of its own origin (no cross-site control).
 
-A tick task calls the session's ``tick()`` at its rate (the agent's 30 Hz) on the event loop
-and broadcasts the frames; when a tick runs late the schedule restarts rather than bursting.
+A tick task calls the session's ``tick()`` at its rate (``session.rate_hz``: urban pursuit's
+30 Hz and attitude tracking's 50 Hz agent rates, 10 steps/s for IoT collection) on the event
+loop and broadcasts the frames; when a tick runs late the schedule restarts rather than
+bursting.
 """
 
 from __future__ import annotations
@@ -175,7 +177,8 @@ class ServerHandle:
 
     # -------------------------------------------------------------- WebSocket
     async def handler(self, ws: ServerConnection) -> None:
-        schema = PLAY_MESSAGES if self.session.message_types == "play" else REPLAY_MESSAGES
+        default = PLAY_MESSAGES if self.session.message_types == "play" else REPLAY_MESSAGES
+        schema = getattr(self.session, "schema", default)
         self.clients.add(ws)
         try:
             for message in self.session.greeting():
@@ -271,18 +274,23 @@ def serve_play(
     open_browser: bool = False,
     record_path: str | os.PathLike | None = None,
     seed: int | None = None,
+    task: str = "urban-pursuit",
+    options: dict[str, Any] | None = None,
 ) -> None:
-    """``uavrl play urban-pursuit``: fly ``policy_spec`` (or none) live; blocks until Ctrl-C.
+    """``uavrl play TASK``: fly ``policy_spec`` (or none) live; blocks until Ctrl-C.
 
-    Prints one line per finished episode (outcome, interventions); ``record_path`` also writes
-    the session as a recording (see :mod:`uavrl.viewer.recording`).
+    ``task`` is a CLI task name or Gymnasium id (urban pursuit, attitude tracking, IoT
+    collection), ``options`` its env options (attitude ``change``, IoT ``layout``); see
+    :class:`uavrl.viewer.session.PlaySession`. Prints one line per finished episode (outcome,
+    interventions); ``record_path`` also writes the session as a recording (see
+    :mod:`uavrl.viewer.recording`).
     """
     import torch
 
     from uavrl.viewer.session import PlaySession
 
     torch.set_num_threads(1)  # tiny tensors: threads only add latency
-    session = PlaySession(policy_spec, density=density, seed=seed)
+    session = PlaySession(policy_spec, density=density, seed=seed, task=task, options=options)
     recorder = None
     if record_path is not None:
         from uavrl.viewer.recording import Recorder

@@ -357,6 +357,12 @@ class IoTCollectionTask(ViewerTask):
         if spec not in ("none", "planner"):
             from uavrl.eval.policies import resolve_policy
 
+            if not spec.startswith("shipped:") and not Path(spec).exists():
+                raise ValueError(
+                    f"policy {spec!r} is neither planner, none, shipped:NAME nor a checkpoint "
+                    "directory"
+                )
+
             resolved = resolve_policy(spec, task="iot-collection")
             self.policy, self.label = resolved.policy, resolved.label
             env_kwargs = dict(resolved.env_kwargs)
@@ -406,7 +412,7 @@ class IoTCollectionTask(ViewerTask):
             "energy_j": round(state["energy_j"], 1),
             "remaining_bits": [int(round(b)) for b in remaining],
             "remaining_fraction": _r(fraction, 4),
-            "data_fraction": round(1.0 - left / total, 5) if total > 0 else 0.0,
+            "data_fraction": round(max(0.0, 1.0 - left / total), 5) if total > 0 else 0.0,
             "allocation": [int(a) for a in state["allocation"]],
             "flight_time": round(float(env.flight_time[0]), 3),
             "path_acceleration": _r([float(c) * env.aircraft.max_acceleration for c in command], 3),

@@ -1,8 +1,13 @@
 // uavrl viewer page: draws the state streamed by the viewer server with three.js.
 //
+// One page for every task: the server's `scene` message carries `scene.task` (the Gymnasium
+// id) and the page builds the matching view (urban pursuit, attitude tracking, IoT
+// collection); frames then go to that view. The core below (socket, keyboard, HUD frame,
+// replay controls, render loop) is shared.
+//
 // Axes: the server speaks world NED metres (x north, y east, z down). three.js is Y-up and
 // right-handed, so at this edge a NED vector (n, e, d) becomes three's (e, -d, -n): +x east,
-// +y up, -z north. The same proper rotation M maps the body FRD axes of the drone model
+// +y up, -z north. The same proper rotation M maps the body FRD axes of the vehicle models
 // (forward -> -z, right -> +x, down -> -y), so a NED quaternion (w, x, y, z) becomes three's
 // (x', y', z', w') = (y, -z, -x, w).
 import * as THREE from "three";
@@ -10,21 +15,43 @@ import * as THREE from "three";
 const $ = (id) => document.getElementById(id);
 const ned = (v) => new THREE.Vector3(v[1], -v[2], -v[0]);
 const nedQuat = (q) => new THREE.Quaternion(q[2], -q[3], -q[1], q[0]);
+const DEG = 180 / Math.PI;
+const URBAN = "uavrl/UrbanPursuit-v0";
+const ATTITUDE = "uavrl/AttitudeTracking-v0";
+const IOT = "uavrl/IoTCollection-v0";
 
 // ------------------------------------------------------------------ keys
-// KeyboardEvent.code -> logical movement key (server: forward = north, right = east).
-const MOVE = {
-  KeyW: "forward", KeyS: "back", KeyA: "left", KeyD: "right",
-  ArrowLeft: "left", ArrowRight: "right", ArrowUp: "up", ArrowDown: "down",
+// KeyboardEvent.code -> logical key, per task (the server validates the logical names).
+const KEYMAPS = {
+  [URBAN]: { // forward = north, right = east
+    KeyW: "forward", KeyS: "back", KeyA: "left", KeyD: "right",
+    ArrowLeft: "left", ArrowRight: "right", ArrowUp: "up", ArrowDown: "down",
+  },
+  [ATTITUDE]: { // blended into elevator / aileron / rudder
+    ArrowUp: "pitch_up", ArrowDown: "pitch_down", ArrowLeft: "roll_left",
+    ArrowRight: "roll_right", KeyA: "yaw_left", KeyD: "yaw_right",
+  },
+  [IOT]: { // blended into the path command (along / across the velocity)
+    ArrowUp: "faster", ArrowDown: "slower", ArrowLeft: "left", ArrowRight: "right",
+    KeyW: "faster", KeyS: "slower", KeyA: "left", KeyD: "right",
+  },
 };
+const COMMON_HELP = "P pause · R reset · Esc hand back to the agent · V camera";
+const HELP = {
+  [URBAN]: "W/S forward/back · A/D or ←/→ left/right · ↑/↓ climb/descend",
+  [ATTITUDE]: "↑/↓ pitch up/down · ←/→ roll left/right · A/D yaw left/right (full deflection: tap)",
+  [IOT]: "↑/↓ or W/S speed up/slow down · ←/→ or A/D turn left/right (channels stay the agent's)",
+};
+let MOVE = KEYMAPS[URBAN];
 
 const state = {
   mode: null, hello: null, frames: 0, lastFrame: null, errors: [], latencies: [],
-  fpsReceived: 0, renderFps: 0, frameTimes: [], connected: false, scenes: 0,
+  fpsReceived: 0, renderFps: 0, frameTimes: [], connected: false, scenes: 0, task: null,
+  view: null,
 };
 window.uavrl = state;
 
-// ------------------------------------------------------------------ scene
+// ------------------------------------------------------------------ renderer
 const canvas = $("view");
 const renderer = new THREE.WebGLRenderer({ canvas, antialias: false });
 renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
@@ -36,76 +63,29 @@ scene.add(new THREE.HemisphereLight(0xffffff, 0x445566, 1.6));
 const sun = new THREE.DirectionalLight(0xffffff, 1.6);
 sun.position.set(60, 120, 40);
 scene.add(sun);
-
 const world = new THREE.Group();
 scene.add(world);
-let buildings = new THREE.Group();
-world.add(buildings);
 
-function makeGround(half) {
-  const g = new THREE.Group();
-  const plane = new THREE.Mesh(
-    new THREE.PlaneGeometry(2 * half, 2 * half),
-    new THREE.MeshLambertMaterial({ color: 0x5b6b4f }),
-  );
-  plane.rotation.x = -Math.PI / 2;
-  g.add(plane);
-  const grid = new THREE.GridHelper(2 * half, Math.round((2 * half) / 10), 0x3c4a33, 0x4a5a40);
-  grid.position.y = 0.02;
-  g.add(grid);
-  // North marker: a line from the origin towards -z.
-  const north = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(0, 0.1, 0),
-    12, 0xffffff, 3, 2);
-  g.add(north);
-  return g;
+// ------------------------------------------------------------------ shared helpers
+function dispose(object) {
+  object.traverse((o) => {
+    if (o.geometry) o.geometry.dispose();
+    if (o.material) [].concat(o.material).forEach((m) => m.dispose());
+  });
 }
-let ground = makeGround(80);
-world.add(ground);
 
-function makeDrone() {
-  const g = new THREE.Group();
-  const body = new THREE.Mesh(new THREE.BoxGeometry(0.35, 0.15, 0.5),
-    new THREE.MeshLambertMaterial({ color: 0x222831 }));
-  g.add(body);
-  const armMat = new THREE.MeshLambertMaterial({ color: 0x393e46 });
-  const rotorMat = new THREE.MeshLambertMaterial({ color: 0x00adb5 });
-  for (const [x, z] of [[0.3, 0.3], [-0.3, 0.3], [0.3, -0.3], [-0.3, -0.3]]) {
-    const arm = new THREE.Mesh(new THREE.BoxGeometry(0.05, 0.04, 0.6), armMat);
-    arm.position.set(x / 2, 0, z / 2);
-    arm.lookAt(new THREE.Vector3(x, 0, z));
-    g.add(arm);
-    const rotor = new THREE.Mesh(new THREE.CylinderGeometry(0.14, 0.14, 0.02, 16), rotorMat);
-    rotor.position.set(x, 0.06, z);
-    g.add(rotor);
-  }
-  const nose = new THREE.Mesh(new THREE.ConeGeometry(0.08, 0.25, 8),
-    new THREE.MeshLambertMaterial({ color: 0xff2e63 }));
-  nose.rotation.x = -Math.PI / 2; // points along -z, the body's forward
-  nose.position.set(0, 0, -0.35);
-  g.add(nose);
-  g.scale.setScalar(2.0); // visible from the chase camera
-  return g;
-}
-const drone = makeDrone();
-world.add(drone);
+const lambert = (color, extra = {}) => new THREE.MeshLambertMaterial({ color, ...extra });
 
-const target = new THREE.Mesh(new THREE.BoxGeometry(2.2, 2.0, 4.0),
-  new THREE.MeshLambertMaterial({ color: 0xe23e57 }));
-world.add(target);
-
-function makeTrail(color, capacity) {
+function makeTrail(parent, color, capacity) {
   const geometry = new THREE.BufferGeometry();
   geometry.setAttribute("position", new THREE.BufferAttribute(new Float32Array(capacity * 3), 3));
   geometry.setDrawRange(0, 0);
   const line = new THREE.Line(geometry, new THREE.LineBasicMaterial({ color }));
   line.frustumCulled = false;
   line.userData = { count: 0, capacity };
-  world.add(line);
+  parent.add(line);
   return line;
 }
-const droneTrail = makeTrail(0x00e5ff, 4000);
-const targetTrail = makeTrail(0xffa500, 4000);
-
 function trailClear(trail) {
   trail.userData.count = 0;
   trail.geometry.setDrawRange(0, 0);
@@ -123,54 +103,547 @@ function trailPush(trail, p) {
   trail.geometry.setDrawRange(0, d.count);
 }
 
-let rays = null;
-function makeRays(count) {
-  if (rays) world.remove(rays);
-  const geometry = new THREE.BufferGeometry();
-  geometry.setAttribute("position", new THREE.BufferAttribute(new Float32Array(count * 6), 3));
-  geometry.setAttribute("color", new THREE.BufferAttribute(new Float32Array(count * 6), 3));
-  rays = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ vertexColors: true }));
-  rays.frustumCulled = false;
-  world.add(rays);
+// A fixed-wing model in the mapped body axes (forward -z, right +x, up +y), hinge groups for
+// the control surfaces: setSurfaces(elevator, aileron, rudder) in rad, Beard & McLain signs
+// (positive elevator trailing edge down, positive aileron rolls right, positive rudder yaws
+// left).
+function makeAircraft(span, chord, colors = {}) {
+  const g = new THREE.Group();
+  const body = lambert(colors.body ?? 0xdfe3e8);
+  const dark = lambert(0x30363d);
+  const length = 0.75 * span;
+  const fuselage = new THREE.Mesh(
+    new THREE.CylinderGeometry(0.045 * span, 0.03 * span, length, 10), body);
+  fuselage.rotation.x = Math.PI / 2; // along z
+  g.add(fuselage);
+  const nose = new THREE.Mesh(new THREE.ConeGeometry(0.045 * span, 0.12 * span, 10),
+    lambert(colors.nose ?? 0xff2e63));
+  nose.rotation.x = -Math.PI / 2; // points along -z, the body's forward
+  nose.position.z = -length / 2 - 0.06 * span;
+  g.add(nose);
+  const wing = new THREE.Mesh(new THREE.BoxGeometry(span, 0.02 * span, chord), body);
+  wing.position.set(0, 0.02 * span, -0.08 * span);
+  g.add(wing);
+  const surfaces = {};
+  const hinge = (name, x, y, z, w, h, d, mat) => {
+    const pivot = new THREE.Group();
+    pivot.position.set(x, y, z);
+    const flap = new THREE.Mesh(new THREE.BoxGeometry(w, h, d), mat);
+    flap.position.z = d / 2; // trailing edge behind the hinge (+z)
+    pivot.add(flap);
+    g.add(pivot);
+    surfaces[name] = pivot;
+  };
+  const te = wing.position.z + chord / 2;
+  hinge("aileronRight", 0.32 * span, wing.position.y, te, 0.3 * span, 0.015 * span,
+    0.3 * chord, dark);
+  hinge("aileronLeft", -0.32 * span, wing.position.y, te, 0.3 * span, 0.015 * span,
+    0.3 * chord, dark);
+  const tailZ = length / 2 - 0.5 * chord;
+  const stab = new THREE.Mesh(new THREE.BoxGeometry(0.36 * span, 0.015 * span, 0.5 * chord), body);
+  stab.position.set(0, 0.02 * span, tailZ);
+  g.add(stab);
+  hinge("elevator", 0, stab.position.y, tailZ + 0.25 * chord, 0.36 * span, 0.012 * span,
+    0.3 * chord, dark);
+  const fin = new THREE.Mesh(new THREE.BoxGeometry(0.012 * span, 0.16 * span, 0.5 * chord), body);
+  fin.position.set(0, 0.1 * span, tailZ);
+  g.add(fin);
+  hinge("rudder", 0, 0.1 * span, tailZ + 0.25 * chord, 0.01 * span, 0.16 * span,
+    0.3 * chord, dark);
+  // navigation lights: red left tip, green right tip
+  for (const [x, c] of [[-span / 2, 0xff3030], [span / 2, 0x30ff60]]) {
+    const light = new THREE.Mesh(new THREE.SphereGeometry(0.025 * span, 8, 6),
+      new THREE.MeshBasicMaterial({ color: c }));
+    light.position.set(x, wing.position.y, wing.position.z);
+    g.add(light);
+  }
+  g.userData.setSurfaces = (elevator, aileron, rudder) => {
+    surfaces.elevator.rotation.x = elevator; // positive: trailing edge down
+    surfaces.aileronRight.rotation.x = -aileron; // positive: right up, left down
+    surfaces.aileronLeft.rotation.x = aileron;
+    surfaces.rudder.rotation.y = -rudder; // positive: trailing edge left
+  };
+  return g;
 }
 
-// Hit distance -> colour: red when close, yellow halfway, green at the ray's range.
-const rayColor = new THREE.Color();
-function colorFor(fraction, kind) {
-  if (kind === 0) return rayColor.setRGB(0.35, 0.55, 0.35); // nothing within range
-  const f = Math.max(0, Math.min(1, fraction));
-  return f < 0.5 ? rayColor.setRGB(1, 2 * f, 0) : rayColor.setRGB(2 * (1 - f), 1, 0);
+function makeGrid(size, cell, colorA, colorB, ground) {
+  const g = new THREE.Group();
+  const plane = new THREE.Mesh(new THREE.PlaneGeometry(size, size), lambert(ground));
+  plane.rotation.x = -Math.PI / 2;
+  g.add(plane);
+  const grid = new THREE.GridHelper(size, Math.round(size / cell), colorA, colorB);
+  grid.position.y = 0.05;
+  g.add(grid);
+  return g;
 }
 
+const fmt = (x, n = 1) => (x === null || x === undefined ? "–" : Number(x).toFixed(n));
+const deg = (x, n = 1) => (x === null || x === undefined ? "–" : (x * DEG).toFixed(n));
+const wrap = (a) => Math.atan2(Math.sin(a), Math.cos(a));
+
+// ------------------------------------------------------------------ view: urban pursuit
+function urbanView() {
+  const group = new THREE.Group();
+  let buildings = new THREE.Group();
+  group.add(buildings);
+  let ground = null;
+  function makeGround(half) {
+    const g = makeGrid(2 * half, 10, 0x3c4a33, 0x4a5a40, 0x5b6b4f);
+    // North marker: a line from the origin towards -z.
+    g.add(new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(0, 0.1, 0),
+      12, 0xffffff, 3, 2));
+    g.userData.half = half;
+    return g;
+  }
+  function setGround(half) {
+    if (ground && ground.userData.half === half) return;
+    if (ground) { group.remove(ground); dispose(ground); }
+    ground = makeGround(half);
+    group.add(ground);
+  }
+  setGround(80);
+
+  function makeDrone() {
+    const g = new THREE.Group();
+    g.add(new THREE.Mesh(new THREE.BoxGeometry(0.35, 0.15, 0.5), lambert(0x222831)));
+    const armMat = lambert(0x393e46);
+    const rotorMat = lambert(0x00adb5);
+    for (const [x, z] of [[0.3, 0.3], [-0.3, 0.3], [0.3, -0.3], [-0.3, -0.3]]) {
+      const arm = new THREE.Mesh(new THREE.BoxGeometry(0.05, 0.04, 0.6), armMat);
+      arm.position.set(x / 2, 0, z / 2);
+      arm.lookAt(new THREE.Vector3(x, 0, z));
+      g.add(arm);
+      const rotor = new THREE.Mesh(new THREE.CylinderGeometry(0.14, 0.14, 0.02, 16), rotorMat);
+      rotor.position.set(x, 0.06, z);
+      g.add(rotor);
+    }
+    const nose = new THREE.Mesh(new THREE.ConeGeometry(0.08, 0.25, 8), lambert(0xff2e63));
+    nose.rotation.x = -Math.PI / 2; // points along -z, the body's forward
+    nose.position.set(0, 0, -0.35);
+    g.add(nose);
+    g.scale.setScalar(2.0); // visible from the chase camera
+    return g;
+  }
+  const drone = makeDrone();
+  group.add(drone);
+  const target = new THREE.Mesh(new THREE.BoxGeometry(2.2, 2.0, 4.0), lambert(0xe23e57));
+  group.add(target);
+  const droneTrail = makeTrail(group, 0x00e5ff, 4000);
+  const targetTrail = makeTrail(group, 0xffa500, 4000);
+
+  let rays = null;
+  function makeRays(count) {
+    if (rays) { group.remove(rays); dispose(rays); }
+    const geometry = new THREE.BufferGeometry();
+    geometry.setAttribute("position", new THREE.BufferAttribute(new Float32Array(count * 6), 3));
+    geometry.setAttribute("color", new THREE.BufferAttribute(new Float32Array(count * 6), 3));
+    rays = new THREE.LineSegments(geometry, new THREE.LineBasicMaterial({ vertexColors: true }));
+    rays.frustumCulled = false;
+    group.add(rays);
+  }
+  // Hit distance -> colour: red when close, yellow halfway, green at the ray's range.
+  const rayColor = new THREE.Color();
+  function colorFor(fraction, kind) {
+    if (kind === 0) return rayColor.setRGB(0.35, 0.55, 0.35); // nothing within range
+    const f = Math.max(0, Math.min(1, fraction));
+    return f < 0.5 ? rayColor.setRGB(1, 2 * f, 0) : rayColor.setRGB(2 * (1 - f), 1, 0);
+  }
+
+  return {
+    task: URBAN, group, good: "success", chase: true, fog: [220, 520], far: 1000,
+    overview: [new THREE.Vector3(0, 150, 110), new THREE.Vector3(0, 0, 0)],
+    setScene(sc) {
+      group.remove(buildings);
+      dispose(buildings);
+      buildings = new THREE.Group();
+      const normal = lambert(0xb8b5ad);
+      const corridor = lambert(0x8d99ae);
+      for (const b of sc.buildings) {
+        const lo = b.min, hi = b.max;
+        const size = [hi[1] - lo[1], hi[2] - lo[2], hi[0] - lo[0]];
+        const mesh = new THREE.Mesh(new THREE.BoxGeometry(...size), b.corridor ? corridor : normal);
+        mesh.position.copy(ned([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2]));
+        buildings.add(mesh);
+      }
+      group.add(buildings);
+      if (sc.arena_half_size) setGround(sc.arena_half_size);
+      trailClear(droneTrail);
+      trailClear(targetTrail);
+    },
+    setFrame(f, { moved, restart }) {
+      const p = ned(f.drone_position);
+      drone.position.copy(p);
+      drone.quaternion.copy(nedQuat(f.drone_quaternion));
+      target.position.copy(ned(f.target_position));
+      if (restart) { trailClear(droneTrail); trailClear(targetTrail); }
+      if (moved) { trailPush(droneTrail, p); trailPush(targetTrail, target.position); }
+      const dirs = state.hello ? state.hello.ray_directions : null;
+      if (!dirs) return;
+      if (!rays || rays.geometry.attributes.position.count !== dirs.length * 2) makeRays(dirs.length);
+      const pos = rays.geometry.attributes.position.array;
+      const col = rays.geometry.attributes.color.array;
+      const range = state.hello.ray_max_range || 20;
+      dirs.forEach((d, i) => {
+        const dist = f.ray_distance[i] ?? range;
+        const end = ned([
+          f.drone_position[0] + d[0] * dist, f.drone_position[1] + d[1] * dist,
+          f.drone_position[2] + d[2] * dist,
+        ]);
+        pos.set([p.x, p.y, p.z, end.x, end.y, end.z], 6 * i);
+        const c = colorFor(dist / range, f.ray_kind[i]);
+        col.set([c.r, c.g, c.b, c.r, c.g, c.b], 6 * i);
+      });
+      rays.geometry.attributes.position.needsUpdate = true;
+      rays.geometry.attributes.color.needsUpdate = true;
+    },
+    hud(f) {
+      const cv = f.command_velocity || [0, 0, 0];
+      return [
+        ["speed", `${fmt(f.speed)} m/s`],
+        ["distance to target", `${fmt(f.distance)} m`],
+        ["altitude", `${fmt(-f.drone_position[2])} m`],
+        ["command N/E/D", `${fmt(cv[0])} ${fmt(cv[1])} ${fmt(cv[2])} m/s`],
+      ];
+    },
+    camera(chase, camGoal, lookGoal) {
+      // Behind the drone (south of it: its heading is held north) and above, looking north.
+      camGoal.copy(drone.position).add(new THREE.Vector3(0, 6, 14));
+      lookGoal.copy(drone.position).add(new THREE.Vector3(0, -1, -12));
+    },
+  };
+}
+
+// ------------------------------------------------------------------ view: attitude tracking
+function attitudeView() {
+  const group = new THREE.Group();
+  let ground = null;
+  let aircraft = null;
+  let scale = 1.5;
+  const trail = makeTrail(group, 0x00e5ff, 6000);
+  // The commanded attitude: where the nose should point (pitch and yaw references).
+  const commandArrow = new THREE.ArrowHelper(new THREE.Vector3(0, 0, -1), new THREE.Vector3(),
+    14, 0xffd33d, 2.5, 1.2);
+  group.add(commandArrow);
+  const forward = new THREE.Vector3();
+  const adi = $("adi");
+
+  function drawAdi(f) {
+    const ctx = adi.getContext("2d");
+    const w = adi.width, h = adi.height;
+    const [roll, pitch] = f.attitude;
+    const ppd = 3; // pixels per degree of pitch
+    ctx.save();
+    ctx.clearRect(0, 0, w, h);
+    ctx.beginPath();
+    ctx.arc(w / 2, h / 2, w / 2, 0, 2 * Math.PI);
+    ctx.clip();
+    ctx.translate(w / 2, h / 2);
+    ctx.rotate(-roll);
+    ctx.translate(0, pitch * DEG * ppd);
+    ctx.fillStyle = "#3b82c4";
+    ctx.fillRect(-2 * w, -4 * h, 4 * w, 4 * h);
+    ctx.fillStyle = "#8b5a2b";
+    ctx.fillRect(-2 * w, 0, 4 * w, 4 * h);
+    ctx.strokeStyle = "#fff";
+    ctx.fillStyle = "#fff";
+    ctx.font = "9px sans-serif";
+    ctx.lineWidth = 1;
+    for (let d = -30; d <= 30; d += 5) {
+      const y = -d * ppd;
+      const half = d === 0 ? w : d % 10 === 0 ? 22 : 10;
+      ctx.beginPath(); ctx.moveTo(-half, y); ctx.lineTo(half, y); ctx.stroke();
+      if (d !== 0 && d % 10 === 0) ctx.fillText(String(d), 25, y + 3);
+    }
+    // pitch command bug (yellow): where the pitch reference sits on the ladder
+    const yc = -(f.pitch_command ?? 0) * DEG * ppd;
+    ctx.strokeStyle = "#ffd33d";
+    ctx.lineWidth = 2;
+    ctx.beginPath(); ctx.moveTo(-30, yc); ctx.lineTo(30, yc); ctx.stroke();
+    ctx.restore();
+    // fixed aircraft symbol
+    ctx.save();
+    ctx.translate(w / 2, h / 2);
+    ctx.strokeStyle = "#ff9f1c";
+    ctx.lineWidth = 3;
+    ctx.beginPath();
+    ctx.moveTo(-34, 0); ctx.lineTo(-12, 0); ctx.lineTo(-6, 6); ctx.moveTo(34, 0); ctx.lineTo(12, 0);
+    ctx.lineTo(6, 6);
+    ctx.stroke();
+    ctx.fillStyle = "#ff9f1c";
+    ctx.fillRect(-2, -2, 4, 4);
+    // heading vs command, bottom
+    ctx.fillStyle = "rgba(13,17,23,0.75)";
+    ctx.fillRect(-44, h / 2 - 26, 88, 16);
+    ctx.fillStyle = "#e6edf3";
+    ctx.font = "11px ui-monospace, monospace";
+    ctx.textAlign = "center";
+    const hdg = ((f.attitude[2] * DEG) + 360) % 360;
+    const cmd = (((f.yaw_command ?? 0) * DEG) + 360) % 360;
+    ctx.fillText(`${hdg.toFixed(0)}° → ${cmd.toFixed(0)}°`, 0, h / 2 - 14);
+    ctx.restore();
+  }
+
+  return {
+    task: ATTITUDE, group, good: "completed", chase: true, fog: [800, 4000], far: 8000,
+    overview: null,
+    onShow() { adi.style.display = "block"; },
+    onHide() { adi.style.display = "none"; },
+    setScene(sc) {
+      if (aircraft) { group.remove(aircraft); dispose(aircraft); }
+      scale = Math.max(1, 4.5 / (sc.span || 3));
+      aircraft = makeAircraft(sc.span || 3, sc.chord || 0.47);
+      aircraft.scale.setScalar(scale); // visible from the chase camera
+      group.add(aircraft);
+      if (ground) { group.remove(ground); dispose(ground); }
+      ground = makeGrid(8000, 50, 0x3c4a33, 0x4a5a40, 0x5b6b4f);
+      const start = ned(sc.start_position || [0, 0, 0]);
+      ground.position.set(Math.round(start.x / 50) * 50, 0, Math.round(start.z / 50) * 50);
+      group.add(ground);
+      trailClear(trail);
+    },
+    setFrame(f, { moved, restart }) {
+      if (!aircraft) return;
+      const p = ned(f.position);
+      aircraft.position.copy(p);
+      aircraft.quaternion.copy(nedQuat(f.quaternion));
+      const a = f.actuators || [0, 0, 0, 0];
+      aircraft.userData.setSurfaces(a[0], a[1], a[2]);
+      const tc = f.pitch_command ?? 0, pc = f.yaw_command ?? 0;
+      commandArrow.position.copy(p);
+      commandArrow.setDirection(ned([Math.cos(tc) * Math.cos(pc), Math.cos(tc) * Math.sin(pc),
+        -Math.sin(tc)]).normalize());
+      if (restart) trailClear(trail);
+      if (moved) trailPush(trail, p);
+      drawAdi(f);
+    },
+    hud(f) {
+      const [roll, pitch, yaw] = f.attitude;
+      const h = state.hello || {};
+      const a = f.actuators || [0, 0, 0, 0];
+      const ref = state.sceneData ? state.sceneData.airspeed_reference : null;
+      const ePitch = (f.pitch_command ?? 0) - pitch;
+      const eYaw = wrap((f.yaw_command ?? 0) - yaw);
+      const env = f.violation ? `<span class="warn">outside</span>` : `<span class="ok">inside</span>`;
+      return [
+        ["aircraft", `${h.aircraft || "?"} · ${f.change || h.change || ""}`],
+        ["airspeed", `${fmt(f.airspeed)} m/s (ref ${fmt(ref)})`],
+        ["altitude", `${fmt(f.altitude)} m`],
+        ["pitch / cmd", `${deg(pitch)}° / ${deg(f.pitch_command)}° (err ${deg(ePitch)})`],
+        ["yaw / cmd", `${deg(yaw)}° / ${deg(f.yaw_command)}° (err ${deg(eYaw)})`],
+        ["roll", `${deg(roll)}°`],
+        ["alpha / beta", `${deg(f.alpha)}° / ${deg(f.beta)}°`],
+        ["elev / ail / rud", `${deg(a[0])} ${deg(a[1])} ${deg(a[2])}°`],
+        ["throttle", `${fmt(100 * a[3], 0)} %`],
+        ["envelope", `${env} · ${f.violations ?? 0} steps`],
+      ];
+    },
+    camera(chase, camGoal, lookGoal) {
+      if (!aircraft) return;
+      const yaw = state.lastFrame ? state.lastFrame.attitude[2] : 0;
+      forward.copy(ned([Math.cos(yaw), Math.sin(yaw), 0]));
+      if (chase) { // behind along the heading (not the roll), a little above
+        camGoal.copy(aircraft.position).addScaledVector(forward, -6 * scale).add(
+          new THREE.Vector3(0, 2 * scale, 0));
+        lookGoal.copy(aircraft.position).addScaledVector(forward, 6 * scale);
+      } else { // side view from the right of the heading
+        camGoal.copy(aircraft.position).add(new THREE.Vector3(-forward.z, 0, forward.x)
+          .multiplyScalar(14 * scale)).add(new THREE.Vector3(0, 3 * scale, 0));
+        lookGoal.copy(aircraft.position);
+      }
+    },
+  };
+}
+
+// ------------------------------------------------------------------ view: IoT collection
+function iotView() {
+  const group = new THREE.Group();
+  let region = new THREE.Group();
+  group.add(region);
+  let devices = [];
+  let size = 1000;
+  let altitude = 100;
+  const uav = makeAircraft(3, 0.47, { body: 0xf0f6fc });
+  uav.scale.setScalar(14); // about 42 m span: visible over the 1 km region
+  group.add(uav);
+  const trail = makeTrail(group, 0x00e5ff, 2000);
+  const channelColors = [0xffd33d, 0xff7b72, 0xa371f7, 0x79c0ff, 0x56d364, 0xf778ba];
+  const maxLinks = 16;
+  const linkGeometry = new THREE.BufferGeometry();
+  linkGeometry.setAttribute("position",
+    new THREE.BufferAttribute(new Float32Array(maxLinks * 6), 3));
+  linkGeometry.setAttribute("color", new THREE.BufferAttribute(new Float32Array(maxLinks * 6), 3));
+  const links = new THREE.LineSegments(linkGeometry,
+    new THREE.LineBasicMaterial({ vertexColors: true }));
+  links.frustumCulled = false;
+  group.add(links);
+  let rangeRing = null;
+  const full = new THREE.Color(0xf0883e), empty = new THREE.Color(0x6e7681);
+  const forward = new THREE.Vector3();
+  const box = 30; // device box side (m)
+
+  return {
+    task: IOT, group, good: "reached_destination", chase: false, fog: [2500, 6000], far: 9000,
+    overview: null,
+    setScene(sc) {
+      size = sc.region_size || 1000;
+      altitude = sc.altitude || 100;
+      group.remove(region);
+      dispose(region);
+      region = new THREE.Group();
+      const centre = ned([size / 2, size / 2, 0]);
+      const outside = new THREE.Mesh(new THREE.PlaneGeometry(3 * size, 3 * size), lambert(0x4a5a40));
+      outside.rotation.x = -Math.PI / 2;
+      outside.position.set(centre.x, -0.5, centre.z);
+      region.add(outside);
+      const inside = makeGrid(size, 100, 0x3c4a33, 0x55684a, 0x6b7d5c);
+      inside.position.set(centre.x, 0, centre.z);
+      region.add(inside);
+      // start (green pad) and destination (blue ring of the arrival radius, and a pole)
+      const start = new THREE.Mesh(new THREE.CylinderGeometry(18, 18, 3, 24), lambert(0x2ea043));
+      start.position.copy(ned([sc.start[0], sc.start[1], -1.5]));
+      region.add(start);
+      const r = sc.destination_radius || 100;
+      const ring = new THREE.Mesh(new THREE.RingGeometry(0.85 * r, r, 48),
+        new THREE.MeshBasicMaterial({ color: 0x388bfd, side: THREE.DoubleSide }));
+      ring.rotation.x = -Math.PI / 2;
+      ring.position.copy(ned([sc.destination[0], sc.destination[1], -0.5]));
+      region.add(ring);
+      const pole = new THREE.Mesh(new THREE.CylinderGeometry(3, 3, altitude, 8), lambert(0x388bfd));
+      pole.position.copy(ned([sc.destination[0], sc.destination[1], -altitude / 2]));
+      region.add(pole);
+      // the link range on the ground under the UAV (3-D range at this altitude)
+      const link = sc.max_link_distance || 250;
+      const radius = Math.sqrt(Math.max(link * link - altitude * altitude, 1));
+      rangeRing = new THREE.Mesh(new THREE.RingGeometry(radius - 3, radius, 64),
+        new THREE.MeshBasicMaterial({ color: 0xffffff, transparent: true, opacity: 0.45,
+          side: THREE.DoubleSide }));
+      rangeRing.rotation.x = -Math.PI / 2;
+      region.add(rangeRing);
+      devices = sc.devices.map((d) => {
+        const mesh = new THREE.Mesh(new THREE.BoxGeometry(box, box, box), lambert(full.getHex()));
+        mesh.position.copy(ned([d[0], d[1], -box / 2]));
+        region.add(mesh);
+        return mesh;
+      });
+      group.add(region);
+      trailClear(trail);
+    },
+    setFrame(f, { moved, restart }) {
+      const p = ned(f.uav_position);
+      uav.position.copy(p);
+      const v = f.uav_velocity || [1, 0];
+      const yaw = Math.atan2(v[1], v[0]);
+      uav.quaternion.copy(nedQuat([Math.cos(yaw / 2), 0, 0, Math.sin(yaw / 2)]));
+      if (rangeRing) rangeRing.position.set(p.x, 0.3, p.z);
+      (f.remaining_fraction || []).forEach((frac, i) => {
+        const mesh = devices[i];
+        if (!mesh) return;
+        const x = Math.max(0, Math.min(1, frac ?? 0));
+        mesh.material.color.copy(empty).lerp(full, x); // full (orange) -> empty (grey)
+        mesh.scale.y = 0.25 + 0.75 * x; // and lower as it empties
+        mesh.position.y = (box * mesh.scale.y) / 2;
+      });
+      const pos = linkGeometry.attributes.position.array;
+      const col = linkGeometry.attributes.color.array;
+      let n = 0;
+      (f.allocation || []).forEach((device, k) => {
+        if (device < 0 || !devices[device] || n >= maxLinks) return;
+        const d = devices[device].position;
+        const c = new THREE.Color(channelColors[k % channelColors.length]);
+        pos.set([p.x, p.y, p.z, d.x, d.y + (box * devices[device].scale.y) / 2, d.z], 6 * n);
+        col.set([c.r, c.g, c.b, c.r, c.g, c.b], 6 * n);
+        n += 1;
+      });
+      linkGeometry.setDrawRange(0, 2 * n);
+      linkGeometry.attributes.position.needsUpdate = true;
+      linkGeometry.attributes.color.needsUpdate = true;
+      if (restart) trailClear(trail);
+      if (moved) trailPush(trail, p);
+    },
+    hud(f) {
+      const h = state.hello || {};
+      const e0 = h.initial_energy || 1;
+      const low = h.energy_reserve !== undefined && f.energy_j < h.energy_reserve;
+      const energy = `${fmt(f.energy_j, 0)} J (${fmt((100 * f.energy_j) / e0, 0)} %)`;
+      const done = (f.remaining_fraction || []).filter((x) => x === 0).length;
+      const served = (f.allocation || []).map((d, k) => (d < 0 ? `${k}:–` : `${k}:${d}`)).join(" ");
+      const acc = f.path_acceleration || [0, 0];
+      return [
+        ["layout", `${(state.sceneData && state.sceneData.layout) || h.layout || "?"}`],
+        ["flight time", `${fmt(f.flight_time, 0)} / ${fmt(h.max_flight_time, 0)} s`],
+        ["energy", low ? `<span class="warn">${energy}</span>` : energy],
+        ["data collected", `${fmt(100 * (f.data_fraction || 0))} %`],
+        ["devices emptied", `${done} / ${(f.remaining_fraction || []).length}`],
+        ["speed", `${fmt(f.speed)} m/s`],
+        ["channels (dev)", served || "–"],
+        ["accel along/right", `${fmt(acc[0])} ${fmt(acc[1])} m/s²`],
+      ];
+    },
+    camera(chase, camGoal, lookGoal) {
+      if (chase) {
+        const v = state.lastFrame ? state.lastFrame.uav_velocity : [1, 0];
+        const yaw = Math.atan2(v[1], v[0]);
+        forward.copy(ned([Math.cos(yaw), Math.sin(yaw), 0]));
+        camGoal.copy(uav.position).addScaledVector(forward, -220).add(new THREE.Vector3(0, 140, 0));
+        lookGoal.copy(uav.position).addScaledVector(forward, 120);
+        lookGoal.y = 0;
+      } else { // the whole region from the south, high up, a little right of the HUD
+        camGoal.copy(ned([-0.3 * size, 0.38 * size, -1.05 * size]));
+        lookGoal.copy(ned([0.5 * size, 0.38 * size, 0]));
+      }
+    },
+  };
+}
+
+// A task this page cannot draw: say so, draw a grid, keep the HUD and the controls.
+function unknownView(task) {
+  const group = new THREE.Group();
+  group.add(makeGrid(200, 10, 0x3c4a33, 0x4a5a40, 0x5b6b4f));
+  return {
+    task, group, good: null, chase: false, fog: [220, 520], far: 1000, overview: null,
+    setScene() {}, setFrame() {},
+    hud() { return [["task", `${task} (not drawn by this page)`]]; },
+    camera(chase, camGoal, lookGoal) { camGoal.set(0, 60, 90); lookGoal.set(0, 0, 0); },
+  };
+}
+
+const VIEWS = { [URBAN]: urbanView, [ATTITUDE]: attitudeView, [IOT]: iotView };
+let view = null;
+let chase = true;
+
+function showView(task) {
+  if (view && view.task === task) return;
+  if (view) {
+    world.remove(view.group);
+    dispose(view.group);
+    if (view.onHide) view.onHide();
+  }
+  view = (VIEWS[task] || (() => unknownView(task)))();
+  world.add(view.group);
+  if (view.onShow) view.onShow();
+  chase = view.chase;
+  scene.fog.near = view.fog[0];
+  scene.fog.far = view.fog[1];
+  camera.far = view.far;
+  camera.updateProjectionMatrix();
+  lastStep = null;
+  state.view = task in VIEWS ? task : "unknown";
+}
+
+// ------------------------------------------------------------------ scene and frames
 function setScene(msg) {
   dirty = true;
   state.scenes += 1;
-  world.remove(buildings);
-  buildings.traverse((o) => { if (o.geometry) o.geometry.dispose(); });
-  buildings = new THREE.Group();
-  const normal = new THREE.MeshLambertMaterial({ color: 0xb8b5ad });
-  const corridor = new THREE.MeshLambertMaterial({ color: 0x8d99ae });
-  for (const b of msg.scene.buildings) {
-    const lo = b.min, hi = b.max;
-    const size = [hi[1] - lo[1], hi[2] - lo[2], hi[0] - lo[0]];
-    const mesh = new THREE.Mesh(new THREE.BoxGeometry(...size), b.corridor ? corridor : normal);
-    mesh.position.copy(ned([(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, (lo[2] + hi[2]) / 2]));
-    buildings.add(mesh);
-  }
-  world.add(buildings);
-  if (msg.scene.arena_half_size && msg.scene.arena_half_size !== ground.userData.half) {
-    world.remove(ground);
-    ground = makeGround(msg.scene.arena_half_size);
-    ground.userData.half = msg.scene.arena_half_size;
-    world.add(ground);
-  }
-  trailClear(droneTrail);
-  trailClear(targetTrail);
+  const task = msg.scene.task || (state.hello && state.hello.task) || URBAN;
+  state.task = task;
+  state.sceneData = msg.scene;
+  showView(task);
+  view.setScene(msg.scene);
 }
 
-// ------------------------------------------------------------------ frames
 let lastStep = null;
 function setFrame(f) {
+  if (!view) return; // the greeting always sends a scene first
   dirty = true;
   state.frames += 1;
   state.lastFrame = f;
@@ -179,40 +652,10 @@ function setFrame(f) {
   while (state.frameTimes.length && now - state.frameTimes[0] > 1000) state.frameTimes.shift();
   state.fpsReceived = state.frameTimes.length;
 
-  const p = ned(f.drone_position);
-  drone.position.copy(p);
-  drone.quaternion.copy(nedQuat(f.drone_quaternion));
-  target.position.copy(ned(f.target_position));
   const moved = lastStep === null || f.step !== lastStep.step || f.episode !== lastStep.episode;
-  if (lastStep && (f.episode !== lastStep.episode || f.step < lastStep.step)) {
-    trailClear(droneTrail);
-    trailClear(targetTrail);
-  }
-  if (moved) {
-    trailPush(droneTrail, p);
-    trailPush(targetTrail, target.position);
-  }
+  const restart = lastStep !== null && (f.episode !== lastStep.episode || f.step < lastStep.step);
+  view.setFrame(f, { moved, restart });
   lastStep = { step: f.step, episode: f.episode };
-
-  const dirs = state.hello ? state.hello.ray_directions : null;
-  if (dirs) {
-    if (!rays || rays.geometry.attributes.position.count !== dirs.length * 2) makeRays(dirs.length);
-    const pos = rays.geometry.attributes.position.array;
-    const col = rays.geometry.attributes.color.array;
-    const range = state.hello.ray_max_range || 20;
-    dirs.forEach((d, i) => {
-      const dist = f.ray_distance[i] ?? range;
-      const end = ned([
-        f.drone_position[0] + d[0] * dist, f.drone_position[1] + d[1] * dist,
-        f.drone_position[2] + d[2] * dist,
-      ]);
-      pos.set([p.x, p.y, p.z, end.x, end.y, end.z], 6 * i);
-      const c = colorFor(dist / range, f.ray_kind[i]);
-      col.set([c.r, c.g, c.b, c.r, c.g, c.b], 6 * i);
-    });
-    rays.geometry.attributes.position.needsUpdate = true;
-    rays.geometry.attributes.color.needsUpdate = true;
-  }
 
   // Key-to-effect latency: the first frame whose applied input seq reaches a pending press.
   if (typeof f.input_seq === "number") {
@@ -227,38 +670,37 @@ function setFrame(f) {
   if (state.mode === "replay" && f.replay) updateReplay(f.replay);
 }
 
-const fmt = (x, n = 1) => (x === null || x === undefined ? "–" : Number(x).toFixed(n));
 function updateHud(f) {
   const h = state.hello || {};
   const s = f.stats || {};
   const iv = f.interventions || { count: 0, duration: 0 };
-  const cv = f.command_velocity || [0, 0, 0];
+  const good = view.good ? s[view.good] ?? 0 : 0;
+  const bad = (s.episodes ?? 0) - good - (s.reset ?? 0);
   const rows = [
     ["mode", `${state.mode || "?"} · ${h.policy || ""}`],
     ["control", `<span class="${f.control}">${f.control}</span>`],
     ["episode", `${f.episode} · t ${fmt(f.time)} s`],
-    ["speed", `${fmt(f.speed)} m/s`],
-    ["distance to target", `${fmt(f.distance)} m`],
-    ["altitude", `${fmt(-f.drone_position[2])} m`],
-    ["command N/E/D", `${fmt(cv[0])} ${fmt(cv[1])} ${fmt(cv[2])} m/s`],
+    ...view.hud(f),
     ["interventions", `${iv.count} · ${fmt(iv.duration)} s`],
     ["last outcome", f.outcome || "–"],
-    ["episodes", `${s.episodes ?? 0} (✓${s.success ?? 0} ✗${s.collision ?? 0})`],
+    ["episodes", `${s.episodes ?? 0} (✓${good} ✗${bad})`],
     ["stream", `${state.fpsReceived} frames/s · render ${state.renderFps} fps`],
   ];
   $("hud").innerHTML = rows
     .map(([k, v]) => `<div class="row"><span class="k">${k}</span><span>${v}</span></div>`)
     .join("");
   const banner = $("banner");
+  const rate = h.rate_hz || h.agent_hz || 30;
   if (f.paused) {
     banner.style.display = "block";
     banner.style.background = "rgba(0,0,0,0.6)";
     banner.textContent = "paused";
-  } else if (f.outcome && f.step < 45) {
+  } else if (f.outcome && f.step < 1.5 * rate) {
     banner.style.display = "block";
-    const ok = f.outcome === "success";
-    banner.style.background = ok ? "rgba(35,134,54,0.85)" : "rgba(200,40,40,0.85)";
-    banner.textContent = ok ? "success" : f.outcome === "collision" ? "collision" : f.outcome;
+    const ok = f.outcome === view.good;
+    banner.style.background = ok ? "rgba(35,134,54,0.85)"
+      : f.outcome === "reset" ? "rgba(80,80,80,0.85)" : "rgba(200,40,40,0.85)";
+    banner.textContent = f.outcome.replaceAll("_", " ");
   } else {
     banner.style.display = "none";
   }
@@ -288,6 +730,18 @@ function send(msg) {
 }
 state.send = send;
 
+function onHello(msg) {
+  state.hello = msg;
+  state.mode = msg.mode;
+  const task = msg.task || URBAN;
+  MOVE = KEYMAPS[task] || {};
+  heldCodes.clear();
+  lastHeld = "";
+  $("help").textContent = `${HELP[task] || "no keyboard takeover for this task"} · ${COMMON_HELP}`;
+  $("replay").style.display = msg.mode === "replay" ? "flex" : "none";
+  $("help").style.display = msg.mode === "replay" ? "none" : "block";
+}
+
 function connect() {
   ws = new WebSocket(`ws://${location.host}/ws`);
   ws.onopen = () => { state.connected = true; $("status").textContent = "connected"; };
@@ -300,18 +754,13 @@ function connect() {
     const msg = JSON.parse(event.data);
     if (msg.type === "frame") setFrame(msg);
     else if (msg.type === "scene") setScene(msg);
-    else if (msg.type === "hello") {
-      state.hello = msg;
-      state.mode = msg.mode;
-      $("replay").style.display = msg.mode === "replay" ? "flex" : "none";
-      $("help").style.display = msg.mode === "replay" ? "none" : "block";
-    } else if (msg.type === "error") {
+    else if (msg.type === "hello") onHello(msg);
+    else if (msg.type === "error") {
       state.errors.push(msg);
       console.warn("server rejected a message:", msg);
     }
   };
 }
-connect();
 
 // ------------------------------------------------------------------ keyboard
 const heldCodes = new Set();
@@ -322,7 +771,7 @@ let lastHeld = "";
 // eventTime: the key event's timeStamp (performance.now() timebase), so that the latency
 // includes any time the event waited in the page's queue before this handler ran.
 function sendHeld(eventTime) {
-  const held = [...new Set([...heldCodes].map((c) => MOVE[c]))].sort();
+  const held = [...new Set([...heldCodes].map((c) => MOVE[c]).filter(Boolean))].sort();
   const key = held.join(",");
   if (key === lastHeld) return;
   lastHeld = key;
@@ -338,7 +787,6 @@ function togglePause() {
   else send({ type: "pause" });
 }
 
-let chase = true;
 window.addEventListener("keydown", (e) => {
   if (e.code in MOVE) {
     e.preventDefault();
@@ -388,18 +836,23 @@ function resize() {
 }
 function animate() {
   resize();
-  if (chase) {
-    // Behind the drone (south of it: its heading is held north) and above, looking north.
-    camGoal.copy(drone.position).add(new THREE.Vector3(0, 6, 14));
-    lookGoal.copy(drone.position).add(new THREE.Vector3(0, -1, -12));
+  if (view && chase) {
+    view.camera(true, camGoal, lookGoal);
+  } else if (view && view.overview) {
+    camGoal.copy(view.overview[0]);
+    lookGoal.copy(view.overview[1]);
+  } else if (view) {
+    view.camera(false, camGoal, lookGoal);
   } else {
-    camGoal.set(0, 150, 110);
+    camGoal.set(0, 60, 90);
     lookGoal.set(0, 0, 0);
   }
   // Render on demand: only when new state arrived or the camera is still gliding.
   const gliding = camera.position.distanceToSquared(camGoal) > 1e-4;
   if (dirty || gliding || resized) {
-    camera.position.lerp(camGoal, 0.2);
+    // Glide, but jump when far off (a new episode that starts elsewhere, a new task).
+    if (camera.position.distanceToSquared(camGoal) > 250 * 250) camera.position.copy(camGoal);
+    else camera.position.lerp(camGoal, 0.2);
     camera.lookAt(lookGoal);
     renderer.render(scene, camera);
     renderCount += 1;
@@ -415,4 +868,5 @@ function animate() {
   requestAnimationFrame(animate);
 }
 camera.position.set(0, 60, 90);
+connect();
 animate();
