@@ -30,6 +30,7 @@ device; no host synchronisation except in :func:`validate_allocation` with ``str
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -281,6 +282,13 @@ def _check_allocation(allocation: torch.Tensor) -> None:
         raise ValueError("allocation must have an integer dtype, got torch.bool")
 
 
+@functools.lru_cache(maxsize=64)
+def _earlier_channels(k: int, device: torch.device) -> torch.Tensor:
+    """(K, K) bool, True where the second channel index is lower than the first (cached: one
+    tiny tensor per K and device, built once instead of at every step)."""
+    return torch.ones(k, k, dtype=torch.bool, device=device).tril(-1)
+
+
 def resolve_allocation(allocation: torch.Tensor, num_devices: int) -> torch.Tensor:
     """The feasible allocation actually applied, without checks or host syncs.
 
@@ -300,7 +308,7 @@ def resolve_allocation(allocation: torch.Tensor, num_devices: int) -> torch.Tens
     alloc = allocation.long()
     valid = (alloc >= 0) & (alloc < num_devices)
     k = alloc.shape[1]
-    earlier = torch.ones(k, k, dtype=torch.bool, device=alloc.device).tril(-1)  # [k, k'<k]
+    earlier = _earlier_channels(k, alloc.device)  # [k, k'] = k' < k
     same = alloc[:, :, None] == alloc[:, None, :]  # (N, K, K')
     taken = (same & valid[:, None, :] & earlier).any(dim=-1)
     keep = valid & ~taken

@@ -127,7 +127,6 @@ from uavrl.sensors.radio import (
     RadioParams,
     achievable_rate,
     greedy_allocation,
-    resolve_allocation,
     validate_allocation,
 )
 
@@ -635,7 +634,9 @@ class IoTCollectionEnv(BatchedEnv):
             allocation = greedy_allocation(self.rates, linked, cfg.num_channels)
         else:
             path, allocation = action["path"], action["allocation"]
-        self.allocation = resolve_allocation(allocation, cfg.num_devices)
+        # Both are feasible already: validate_action resolved the agent's, and the greedy
+        # allocation gives each device at most one channel by construction.
+        self.allocation = allocation
 
         # path command: along / right of the velocity, times the airframe's max acceleration
         velocity = self.state.velocity
