@@ -73,15 +73,15 @@ delta_r_max = 30 deg`` (the actuator limits), ``e_phi_max = 30 deg``, ``zeta_phi
 ``W_r = 2``; ``omega_V = 0.8 rad/s``, ``zeta_V = 1``. The roll bandwidth stays near the roll
 subsidence; ``omega_chi`` is 20x below ``omega_phi`` (with ``zeta_chi = 2`` the faster
 heading pole, ``-3.73 omega_chi``, is 5.4x below it). Three choices depart from the book's
-defaults, after
-checking the closed loop on the full nonlinear model (uav30, 25-40 m/s): (1) the pitch loop
+defaults, after checking the closed loop on the full nonlinear model (uav30, 25-40 m/s): (1)
+the pitch loop
 is stiff (``|kp_theta| = 6``, ``K_theta`` ~ 0.85) because the short-period model ignores the
 flight-path dynamics (``theta = alpha + gamma``: at constant elevator ``gamma`` keeps rising
 after the short period), which with a soft loop (``e_theta_max = 30 deg``) gave ~40 %
 pitch overshoot; with ``lambda_theta = 1`` the remaining overshoot is ~10 %. (2) The
 first-order sideslip model ignores the rudder's yaw moment (dutch roll): ``e_beta_max = 10
 deg`` (``kp_beta = 3``) made the lateral loops diverge, ``60 deg`` (``kp_beta = 0.5``) is
-well damped. (3) The yaw damper (the book's first edition has none), below.
+well damped. (3) The rudder also carries a yaw damper, below.
 
 Yaw damper: the lateral limit cycle it removes. Without it (``W_r = 0``) some episodes at
 high airspeed ended in a growing ~1.4 Hz roll/heading oscillation (roll +/-45 deg, roll rate
@@ -90,8 +90,9 @@ twice that frequency (the lift tilt and the pitch rate of a bank, ``q = psi' sin
 cos(theta)``, are even in ``phi``), so it looked like a growing pitch oscillation. Example:
 ``uavrl score attitude --controller pid`` (seed 1 100 000), nominal, episode (row) 8, ``Va``
 37.7 m/s: peak ``|e_theta|`` 5.3 deg in the 5 s after the second step, 9.3 deg in the last
-5 s. Halving ``kp_theta`` or removing the pitch integrator left it (5.4 and 8.5 deg); an
-unlimited aileron rate, halving ``kp_chi`` or the yaw damper removed it (0.00 deg).
+5 s. Halving ``kp_theta`` or removing the pitch integrator left it (last-5 s peaks 5.4 and
+8.5 deg); unlimited surface rates, halving ``kp_chi`` or the yaw damper removed it (0.00
+deg).
 Mechanism: the heading loop is the book's course loop, whose model ``chi' = (g / Va) phi``
 holds in coordinated flight, but it is fed the body heading ``psi``, and the sideslip PI (~1
 rad/s) is far too slow to coordinate on the roll loop's time scale. A roll excites body yaw
@@ -107,9 +108,11 @@ lightly damped nominal mode into a limit cycle. The yaw damper removes the uncoo
 where it arises: ``W_r = 2`` makes the yaw-rate pole faster than the roll loop (so ``psi``
 follows the coordinated-turn model the heading loop is designed on) and keeps it below the
 actuator bandwidth ``1 / tau = 50 rad/s`` (``2 omega_phi`` <= 37 rad/s up to 41 m/s; ``W_r =
-1`` left damping 0.09 with ``aero_error``, ``W_r = 3`` lowers the damping of the fast
-rudder/actuator mode). Over 25-40 m/s the least damped closed-loop mode then has damping
-0.44 (nominal), 0.37 (aero_error), 0.44 (mass_cg) and 0.59 (control_loss), from 0.04,
+1`` leaves damping 0.11 with ``aero_error`` at 40 m/s, ``W_r = 3`` lowers the damping of the
+fast rudder/actuator mode to 0.33). Over 25-40 m/s the least damped closed-loop mode then has
+damping 0.44 (nominal: that rudder/actuator mode, 35 rad/s), 0.37 (aero_error) and 0.44
+(mass_cg; both the pitch loop's short period, ~33 rad/s: the actuator lag and the hold take
+its damping from the designed 0.8 to ~0.5 at 40 m/s) and 0.59 (control_loss), from 0.04,
 -0.09, 0.06 and 0.07 without the yaw damper (tested).
 
 Gain scheduling: the gains are designed on the trim table of the nominal airframe (airspeeds
