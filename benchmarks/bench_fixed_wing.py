@@ -2,7 +2,9 @@
 
 One run measures, side by side:
 
-(a) uavrl: ``uavrl.physics.fixed_wing.rk4_step`` (100 Hz, ``dt = 0.01``) on the trimmed
+(a) uavrl: ``uavrl.physics.fixed_wing.rk4_step`` (100 Hz, ``dt = 0.01``) eager, and at
+    ``--num-envs`` also ``compiled_rk4_step()`` (``torch.compile``, compiled in the untimed
+    warm-up; the ratios against the targets use it, the eager ones are listed too), on the trimmed
     Aerosonde (``compute_trim("aerosonde", 25 m/s).state()``, float32) with small uniform
     random commands around the trim (+/-0.02 rad on each surface, +/-0.02 throttle), at
     1 aircraft and at ``--num-envs`` (4096) aircraft, each with ``torch.set_num_threads``
@@ -313,14 +315,20 @@ def trimmed_aerosonde():
     return params, trim
 
 
-def run_uavrl_physics(num_envs: int, threads: int, seconds: float, seed: int) -> dict:
-    """``rk4_step`` of ``num_envs`` trimmed Aerosondes with small random commands."""
+def run_uavrl_physics(
+    num_envs: int, threads: int, seconds: float, seed: int, compiled: bool = False
+) -> dict:
+    """``rk4_step`` (or its ``torch.compile`` version) of ``num_envs`` trimmed Aerosondes with
+    small random commands; compilation happens in the untimed warm-up."""
     import torch
 
-    from uavrl.physics.fixed_wing import air_data, rk4_step
+    from uavrl.physics.fixed_wing import air_data, compiled_rk4_step
+    from uavrl.physics.fixed_wing import rk4_step as eager_rk4_step
     from uavrl.physics.rotations import quat_to_euler
 
+    rk4_step = compiled_rk4_step() if compiled else eager_rk4_step
     torch.set_num_threads(threads)
+    compile_start = time.perf_counter()
     params, trim = trimmed_aerosonde()
     state = trim.state(torch.float32)._map(lambda t: t.expand(num_envs, -1).clone())
     base = trim.controls.to(torch.float32).expand(num_envs, -1).clone()
@@ -333,6 +341,7 @@ def run_uavrl_physics(num_envs: int, threads: int, seconds: float, seed: int) ->
     with torch.inference_mode():
         for _ in range(10):
             state = rk4_step(state, command(), params, UAVRL_DT)
+        warmup_s = time.perf_counter() - compile_start
         steps, start = 0, time.perf_counter()
         while True:
             state = rk4_step(state, command(), params, UAVRL_DT)
@@ -348,6 +357,8 @@ def run_uavrl_physics(num_envs: int, threads: int, seconds: float, seed: int) ->
     return {
         "num_envs": num_envs,
         "threads": threads,
+        "compiled": compiled,
+        "warmup_s": warmup_s,
         "steps": steps,
         "aircraft_steps": steps * num_envs,
         "wall_s": wall,
@@ -419,12 +430,18 @@ def markdown(report: dict[str, Any]) -> str:
         "| aircraft-steps/s | sim aircraft-s per wall s |",
         "|---|---|---:|---:|---:|---:|---:|",
     ]
-    for key in ("1", "many"):
+    for key in ("1", "many", "many_compiled"):
         best = u["physics"][key]["best_threads"]
         for run in u["physics"][key]["runs"]:
             mark = " **(best)**" if run["threads"] == best else ""
+            how = (
+                f"`compiled_rk4_step()` (torch.compile; {run['warmup_s']:.0f} s warm-up) calls "
+                "x aircraft"
+                if run.get("compiled")
+                else "`rk4_step` calls x aircraft"
+            )
             lines.append(
-                f"| uavrl fixed_wing (Aerosonde, float32) | `rk4_step` calls x aircraft | "
+                f"| uavrl fixed_wing (Aerosonde, float32) | {how} | "
                 f"{run['num_envs']} | {run['threads']}{mark} | 100 Hz | "
                 f"{fmt_rate(run['aircraft_steps_per_second'])} | "
                 f"{run['aircraft_steps_per_second'] * UAVRL_DT:,.0f} |"
@@ -480,12 +497,17 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         "| ratio (aircraft-steps/s) | measured | target | met? |",
         "|---|---:|---:|---|",
-        f"| uavrl {n_many} aircraft ({u['physics']['many']['best_threads']} thread(s)) / one "
+        f"| uavrl {n_many} aircraft, torch.compile "
+        f"({u['physics']['many_compiled']['best_threads']} thread(s)) / one "
         f"JSBSim | {r['jsbsim_many']:.1f}x | >= {TARGET_JSBSIM:g}x | "
         f"{met(r['jsbsim_many'], TARGET_JSBSIM)} |",
-        f"| uavrl {n_many} aircraft / PyFlyt fixed-wing (physics steps) | "
+        f"| uavrl {n_many} aircraft, torch.compile / PyFlyt fixed-wing (physics steps) | "
         f"{r['pyflyt_many']:,.0f}x | >= {TARGET_PYFLYT:g}x | "
         f"{met(r['pyflyt_many'], TARGET_PYFLYT)} |",
+        f"| uavrl {n_many} aircraft, eager ({u['physics']['many']['best_threads']} thread(s)) "
+        f"/ one JSBSim | {r['jsbsim_many_eager']:.1f}x | - | - |",
+        f"| uavrl {n_many} aircraft, eager / PyFlyt fixed-wing (physics steps) | "
+        f"{r['pyflyt_many_eager']:,.0f}x | - | - |",
         f"| uavrl 1 aircraft ({u['physics']['1']['best_threads']} thread(s)) / one JSBSim | "
         f"{r['jsbsim_1']:.4f}x | - | - |",
         f"| uavrl 1 aircraft / PyFlyt fixed-wing (physics steps) | {r['pyflyt_1']:.2f}x | - | - |",
@@ -586,6 +608,13 @@ def main(argv: list[str] | None = None) -> int:
             log(f"uavrl rk4_step: {n} aircraft, {threads} torch thread(s), {args.seconds:g} s ...")
             runs.append(run_uavrl_physics(n, threads, args.seconds, args.seed))
         physics[key] = best_of(runs, "aircraft_steps_per_second")
+    runs = []
+    for threads in (1, 2):
+        log(f"uavrl rk4_step, torch.compile: {args.num_envs} aircraft, {threads} thread(s) ...")
+        runs.append(
+            run_uavrl_physics(args.num_envs, threads, args.seconds, args.seed, compiled=True)
+        )
+    physics["many_compiled"] = best_of(runs, "aircraft_steps_per_second")
 
     available, note = task_available()
     task: dict[str, Any] = {"measured": False, "note": note}
@@ -614,7 +643,8 @@ def main(argv: list[str] | None = None) -> int:
 
     import uavrl as uavrl_pkg
 
-    many = physics["many"]["best"]["aircraft_steps_per_second"]
+    many_eager = physics["many"]["best"]["aircraft_steps_per_second"]
+    many = physics["many_compiled"]["best"]["aircraft_steps_per_second"]
     one = physics["1"]["best"]["aircraft_steps_per_second"]
     jsb_rate = jsb["runs_per_second_inside_run"]
     pyf_rate = pyf["physics_steps_per_second_aviary"]
@@ -643,6 +673,8 @@ def main(argv: list[str] | None = None) -> int:
         "ratios": {
             "jsbsim_many": many / jsb_rate,
             "pyflyt_many": many / pyf_rate,
+            "jsbsim_many_eager": many_eager / jsb_rate,
+            "pyflyt_many_eager": many_eager / pyf_rate,
             "jsbsim_1": one / jsb_rate,
             "pyflyt_1": one / pyf_rate,
             "jsbsim_many_sim_time": many * UAVRL_DT / (jsb_rate * jsb["dt"]),

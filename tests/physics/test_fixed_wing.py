@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 
 import pytest
 import torch
@@ -278,3 +279,24 @@ def test_rk4_converges_at_fourth_order(aero):
     e1 = float((run(0.02) - ref).abs().max())
     e2 = float((run(0.01) - ref).abs().max())
     assert e2 < e1 / 10  # ~16 for 4th order
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_rk4_step_matches_eager():
+    """The torch.compile version (what the throughput benchmark uses) flies the same flight."""
+    from uavrl.physics.fixed_wing import compiled_rk4_step
+
+    params = load_fixed_wing_params("aerosonde")
+    trim = compute_trim(params, 25.0)
+    eager = trim.state(torch.float32)._map(lambda t: t.expand(8, -1).clone())
+    compiled = eager
+    gen = torch.Generator().manual_seed(0)
+    step = compiled_rk4_step()
+    for _ in range(50):
+        command = trim.controls.float() + (torch.rand(8, 4, generator=gen) - 0.5) * 0.04
+        eager = rk4_step(eager, command, params, 0.01)
+        compiled = step(compiled, command, params, 0.01)
+    for name in ("position", "velocity", "quaternion", "angular_velocity", "actuators"):
+        torch.testing.assert_close(
+            getattr(compiled, name), getattr(eager, name), rtol=1e-5, atol=1e-5
+        )
