@@ -69,8 +69,8 @@ def quality_table(results, layouts) -> list[str]:
     planner = next(iter(results.values()))
     lines = [
         "| method | " + " | ".join(f"{x}: data % (of planner)" for x in layouts) + " | mean % "
-        "| reached | energy kJ | speed / accel violations per episode |",
-        "|---|" + "---|" * (len(layouts) + 4),
+        "| reached | energy kJ | below reserve | speed / accel violations per episode |",
+        "|---|" + "---|" * (len(layouts) + 5),
     ]
     for label, per in results.items():
         cells, ratios = [], []
@@ -84,12 +84,14 @@ def quality_table(results, layouts) -> list[str]:
         energy = sum(m["energy_used_j"] for m in means) / len(means) / 1000
         speed = sum(m["speed_violations"] for m in means) / len(means)
         accel = sum(m["acceleration_violations"] for m in means) / len(means)
+        reserve = sum(m["below_reserve"] for m in means) / len(means)
         mean = sum(per[x].means["data_fraction"] for x in layouts) / len(layouts)
         lines.append(
             f"| {label} | "
             + " | ".join(cells)
             + f" | {100 * mean:.1f} ({100 * sum(ratios) / len(ratios):.0f} %) "
-            f"| {100 * reached:.0f} % | {energy:.1f} | {speed:.1f} / {accel:.1f} |"
+            f"| {100 * reached:.0f} % | {energy:.1f} | {100 * reserve:.0f} % of episodes "
+            f"| {speed:.1f} / {accel:.1f} |"
         )
     return lines
 
@@ -212,6 +214,11 @@ def main(argv: list[str]) -> int:
         )
     body += ["", "Training of the shipped policies (from their progress.csv):", ""]
     body += training_rows()
+    body += [
+        "",
+        "(The trainings above shared the 2 cores with each other, with a second LSTM run and "
+        "with test jobs, so their wall times are upper bounds, not clean measurements.)",
+    ]
     if sweep_lines:
         body += ["", f"Learning-rate sweep, {args.lr_steps:,} env steps each (seed 7):", ""]
         body += sweep_lines + ["", "![value loss vs learning rate](iot_value_loss_vs_lr.png)"]

@@ -142,6 +142,25 @@ def config_help(algo: str) -> str:
 
 
 # ---------------------------------------------------------------------- commands
+def _env_overrides(items: list[str] | None, env_cls: type) -> dict[str, Any]:
+    """``--env-set NAME=VALUE`` -> task config overrides, parsed against the field's default."""
+    from uavrl.tasks.iot_collection import IoTCollectionConfig
+    from uavrl.tasks.urban_pursuit import UrbanPursuitConfig
+
+    config = {"IoTCollectionEnv": IoTCollectionConfig, "UrbanPursuitEnv": UrbanPursuitConfig}[
+        env_cls.__name__
+    ]()
+    out: dict[str, Any] = {}
+    for item in items or []:
+        if "=" not in item:
+            raise UsageError(f"--env-set expects NAME=VALUE, got {item!r}")
+        key, raw = (part.strip() for part in item.split("=", 1))
+        if not hasattr(config, key) or key.startswith("_"):
+            raise UsageError(f"{type(config).__name__} has no field {key!r}")
+        out[key] = _parse_value(key, raw, getattr(config, key))
+    return out
+
+
 #: ``uavrl train iot-collection --algo NAME`` -> (algorithm module, preset, allocation mode).
 IOT_ALGOS = {
     "lstm-hppo": ("hppo", "lstm", "agent"),
@@ -199,6 +218,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             "num_devices": args.num_devices,
             "num_channels": args.num_channels,
         }
+        env_kwargs.update(_env_overrides(args.env_set, IoTCollectionEnv))
         try:
             env = IoTCollectionEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
         except ValueError as exc:
@@ -212,7 +232,11 @@ def cmd_train(args: argparse.Namespace) -> int:
             "sensing": not args.no_sensing,
             "randomize_density": args.randomize_density,
         }
-        env = UrbanPursuitEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
+        env_kwargs.update(_env_overrides(args.env_set, UrbanPursuitEnv))
+        try:
+            env = UrbanPursuitEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
+        except ValueError as exc:
+            raise UsageError(str(exc)) from None
         variant = "sensing" if env_kwargs["sensing"] else "linear"
     out = Path(
         args.out or f"runs/{args.task}-{args.algo}-{variant}-{time.strftime('%Y%m%d-%H%M%S')}"
@@ -606,6 +630,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--resume", default=None, help="checkpoint directory to resume from")
     train.add_argument(
         "--set", action="append", metavar="NAME=VALUE", help="override a config field"
+    )
+    train.add_argument(
+        "--env-set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a task config field (recorded with the checkpoint's env kwargs)",
     )
     train.add_argument("--help-config", action="store_true", help="list config fields and exit")
     train.add_argument("--device", default="cpu")

@@ -107,6 +107,14 @@ def test_cli_eval_json_schema(capsys):
         (["train", "iot-collection", "--algo", "lstm-hppo", "--num-devices", "0"], "num_devices"),
         (["train", "iot-collection", "--algo", "lstm-hppo", "--num-channels", "0"], "num_channels"),
         (["train", "iot-collection", "--algo", "mlp-hppo", "--layout", "Z"], "layout"),
+        (
+            ["train", "iot-collection", "--algo", "mlp-hppo", "--env-set", "nope=1"],
+            "no field 'nope'",
+        ),
+        (
+            ["train", "iot-collection", "--algo", "mlp-hppo", "--env-set", "energy_penalty=x"],
+            "bad value 'x' for energy_penalty",
+        ),
     ],
 )
 def test_bad_arguments_exit_2(args, message, capsys):
