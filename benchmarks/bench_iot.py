@@ -111,7 +111,8 @@ def training_rows() -> list[str]:
         with open(progress) as handle:
             rows = list(csv.DictReader(handle))
         last = rows[-1]
-        command = (folder / "command.txt").read_text().strip()
+        commands = (folder / "command.txt").read_text().strip().splitlines()
+        command = "`, then `".join(c.strip() for c in commands if c.strip())
         lines.append(
             f"| {name} | {int(float(last['step'])):,} | {float(last['wall_time_s']):.0f} s | "
             f"{float(last['env_steps_per_s']):,.0f} | `{command}` |"
