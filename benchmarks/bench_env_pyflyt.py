@@ -195,14 +195,23 @@ def run_pyflyt(venv: Path, mode: str, num_envs: int, seconds: float, seed: int) 
 
 
 # ---------------------------------------------------------------------- uavrl
-def run_uavrl(num_envs: int, threads: int, seconds: float, seed: int) -> dict:
+def run_uavrl(
+    num_envs: int, threads: int, seconds: float, seed: int, compile_sensors: bool = False
+) -> dict:
     import torch
 
     from uavrl.eval.throughput import measure_env_throughput
 
     torch.set_num_threads(threads)
-    result = measure_env_throughput(UAVRL_TASK, num_envs, seconds, "cpu", seed)
-    return {**result.as_dict(), "env_id": UAVRL_ID, "threads": threads}
+    result = measure_env_throughput(
+        UAVRL_TASK, num_envs, seconds, "cpu", seed, compile_sensors=compile_sensors
+    )
+    return {
+        **result.as_dict(),
+        "env_id": UAVRL_ID,
+        "threads": threads,
+        "compile_sensors": compile_sensors,
+    }
 
 
 def uavrl_rates() -> dict[str, float]:
@@ -230,12 +239,15 @@ def markdown(report: dict[str, Any]) -> str:
         "| env | how | envs | torch threads | agent steps/s | peak RSS (MiB) |",
         "|---|---|---:|---:|---:|---:|",
     ]
-    for key in ("1", "many"):
+    for key in ("1", "many", "many_compiled"):
         best = u[key]["best_threads"]
         for run in u[key]["runs"]:
             mark = " **(best)**" if run["threads"] == best else ""
+            how = "native batched env (torch, CPU)"
+            if run.get("compile_sensors"):
+                how += ", `compile_sensors=True` (torch.compile raycast)"
             lines.append(
-                f"| {UAVRL_ID} | native batched env (torch, CPU) | {run['num_envs']} | "
+                f"| {UAVRL_ID} | {how} | {run['num_envs']} | "
                 f"{run['threads']}{mark} | {run['steps_per_second']:,.0f} | "
                 f"{run['peak_rss_mb']:.0f} |"
             )
@@ -257,6 +269,10 @@ def markdown(report: dict[str, Any]) -> str:
         f"| {n_many} envs (uavrl best, {u['many']['best_threads']} thread(s), vs PyFlyt "
         f"{pv['num_envs']}-env aggregate) | {r['many']:.0f}x | >= {TARGET_RATIO_MANY:g}x | "
         f"{'yes' if r['many'] >= TARGET_RATIO_MANY else 'no'} |",
+        f"| {n_many} envs, `compile_sensors=True` ({u['many_compiled']['best_threads']} "
+        f"thread(s)) vs PyFlyt {pv['num_envs']}-env aggregate | {r['many_compiled']:.0f}x | "
+        f">= {TARGET_RATIO_MANY:g}x | "
+        f"{'yes' if r['many_compiled'] >= TARGET_RATIO_MANY else 'no'} |",
         "",
         "Notes:",
         f"- Rates: uavrl {u['rates']['physics_hz']:g} Hz physics, {u['rates']['agent_hz']:g} Hz "
@@ -329,6 +345,12 @@ def main(argv: list[str] | None = None) -> int:
             runs.append(run_uavrl(n, threads, args.seconds, args.seed))
         best = max(runs, key=lambda run: run["steps_per_second"])
         uavrl[key] = {"runs": runs, "best_threads": best["threads"], "best": best}
+    runs = []
+    for threads in (1, 2):
+        log(f"uavrl {UAVRL_ID}: {args.num_envs} envs, compile_sensors, {threads} thread(s) ...")
+        runs.append(run_uavrl(args.num_envs, threads, args.seconds, args.seed, True))
+    best = max(runs, key=lambda run: run["steps_per_second"])
+    uavrl["many_compiled"] = {"runs": runs, "best_threads": best["threads"], "best": best}
     uavrl["rates"] = uavrl_rates()
 
     log(f"PyFlyt {PYFLYT_ID}: 1 env, {args.seconds:g} s ...")
@@ -369,6 +391,8 @@ def main(argv: list[str] | None = None) -> int:
         "ratios": {
             "1": uavrl["1"]["best"]["steps_per_second"] / single["steps_per_second"],
             "many": uavrl["many"]["best"]["steps_per_second"] / vector["steps_per_second"],
+            "many_compiled": uavrl["many_compiled"]["best"]["steps_per_second"]
+            / vector["steps_per_second"],
         },
         "targets": {"1": TARGET_RATIO_1, "many": TARGET_RATIO_MANY},
     }

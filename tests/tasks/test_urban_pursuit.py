@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -236,3 +237,19 @@ def test_single_env_returns_true_last_obs_and_does_not_autoreset():
     assert truncated and not terminated
     assert info["episode"]["length"] == 3
     assert obs.shape == (27,)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_sensors_fly_the_same_episodes_bit_for_bit():
+    """compile_sensors=True (torch.compile raycast) changes speed only, not one ray."""
+    plain = UrbanPursuitEnv(num_envs=64, density=80)
+    fast = UrbanPursuitEnv(num_envs=64, density=80, compile_sensors=True)
+    obs_a, _ = plain.reset(seed=11)
+    obs_b, _ = fast.reset(seed=11)
+    gen = torch.Generator().manual_seed(2)
+    for _ in range(40):  # includes episode ends, whose reset rows use the eager cast
+        action = torch.rand(64, 3, generator=gen) * 2 - 1
+        obs_a, rew_a, term_a, trunc_a, _ = plain.step(action)
+        obs_b, rew_b, term_b, trunc_b, _ = fast.step(action)
+        assert torch.equal(obs_a, obs_b) and torch.equal(rew_a, rew_b)
+        assert torch.equal(term_a, term_b) and torch.equal(trunc_a, trunc_b)

@@ -70,7 +70,7 @@ from uavrl.physics.quadrotor import (
     load_quadrotor_params,
     simulate,
 )
-from uavrl.sensors.raycast import HitKind, ray_directions, raycast_hv
+from uavrl.sensors.raycast import HitKind, compiled_raycast_hv, ray_directions, raycast_hv
 from uavrl.tasks.city import CityLayout, place_buildings
 
 ENV_ID = "uavrl/UrbanPursuit-v0"
@@ -149,6 +149,9 @@ class UrbanPursuitConfig:
     """Body rates are divided by this in the observation (rad/s)."""
     layout: CityLayout = field(default_factory=CityLayout)
     """Building geometry and placement."""
+    compile_sensors: bool = False
+    """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
+    first step compiles for 5-20 s). Results are bit-identical."""
 
     def validate(self) -> UrbanPursuitConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
@@ -389,7 +392,10 @@ class UrbanPursuitEnv(BatchedEnv):
     def _sense(self, rows: torch.Tensor | None = None) -> None:
         """Cast the rays of every row, or only of ``rows`` (integer indices) after a reset."""
         idx = slice(None) if rows is None else rows
-        result = raycast_hv(
+        # The compiled cast serves only the full batch: its shape never changes (a subset of
+        # rows after a reset would compile again for every new size).
+        cast = compiled_raycast_hv() if rows is None and self.config.compile_sensors else raycast_hv
+        result = cast(
             self.quad.position[idx],
             self.rays,
             self.box_min[idx],
