@@ -702,7 +702,7 @@ def rk4_step(
 def compiled_rk4_step():
     """:func:`rk4_step` compiled by ``torch.compile`` (inductor; fused elementwise kernels).
 
-    Same arguments and results as :func:`rk4_step` (to float rounding); about 3x its speed at
+    Same arguments and results as :func:`rk4_step` (to float rounding); about 2.3x its speed at
     4096 aircraft on a CPU (``benchmarks/bench_fixed_wing.py``). The first call for a new
     shape, dtype or airframe compiles (5-30 s; inductor needs a C++ compiler on the CPU).
     Returned once per process (cached).

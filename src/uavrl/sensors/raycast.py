@@ -581,7 +581,7 @@ def point_box_distance(
 def compiled_raycast_hv():
     """:func:`raycast_hv` compiled by ``torch.compile`` (inductor), for large fixed batches.
 
-    Bit-identical results; about 2.6x faster at 4096 drones x 18 rays x 22 boxes on a CPU.
+    Bit-identical results; about 2x faster at 4096 drones x 18 rays x 22 boxes on a CPU.
     Each new batch size compiles again (5-20 s; inductor needs a C++ compiler on the CPU), so
     call it only with a fixed batch (every row at once), not for varying subsets of rows.
     Returned once per process (cached).
