@@ -8,6 +8,10 @@ sub-envs), peak RSS (MiB) and the ratios uavrl / PyFlyt at 1 env and at "4096 en
 - uavrl is measured in this process with ``uavrl.eval.throughput.measure_env_throughput``
   (the code behind ``uavrl bench env``), once with ``torch.set_num_threads(1)`` and once
   with 2 threads; the better of the two is used for the ratio and the table says which.
+  Two more configurations are measured and given their own ratio rows: 1 env with
+  ``compile_physics=True`` (the quadrotor step under ``torch.compile``, which pays at small
+  batches) and 4096 envs with ``compile_sensors=True`` (the raycast under ``torch.compile``,
+  which pays at large ones); compilation happens in the untimed warm-up.
 - PyFlyt runs in its own virtual environment (``.venv-pyflyt``: PyFlyt pins numpy<2 and
   brings pybullet) as a subprocess executing ``PYFLYT_SNIPPET`` below; it writes its result
   as JSON to a file (pybullet prints to the C-level stdout on every connect, i.e. on every
@@ -196,7 +200,12 @@ def run_pyflyt(venv: Path, mode: str, num_envs: int, seconds: float, seed: int) 
 
 # ---------------------------------------------------------------------- uavrl
 def run_uavrl(
-    num_envs: int, threads: int, seconds: float, seed: int, compile_sensors: bool = False
+    num_envs: int,
+    threads: int,
+    seconds: float,
+    seed: int,
+    compile_sensors: bool = False,
+    compile_physics: bool = False,
 ) -> dict:
     import torch
 
@@ -204,13 +213,15 @@ def run_uavrl(
 
     torch.set_num_threads(threads)
     result = measure_env_throughput(
-        UAVRL_TASK, num_envs, seconds, "cpu", seed, compile_sensors=compile_sensors
-    )
+        UAVRL_TASK, num_envs, seconds, "cpu", seed,
+        compile_sensors=compile_sensors, compile_physics=compile_physics,
+    )  # fmt: skip
     return {
         **result.as_dict(),
         "env_id": UAVRL_ID,
         "threads": threads,
         "compile_sensors": compile_sensors,
+        "compile_physics": compile_physics,
     }
 
 
@@ -239,13 +250,15 @@ def markdown(report: dict[str, Any]) -> str:
         "| env | how | envs | torch threads | agent steps/s | peak RSS (MiB) |",
         "|---|---|---:|---:|---:|---:|",
     ]
-    for key in ("1", "many", "many_compiled"):
+    for key in ("1", "1_compiled", "many", "many_compiled"):
         best = u[key]["best_threads"]
         for run in u[key]["runs"]:
             mark = " **(best)**" if run["threads"] == best else ""
             how = "native batched env (torch, CPU)"
             if run.get("compile_sensors"):
                 how += ", `compile_sensors=True` (torch.compile raycast)"
+            if run.get("compile_physics"):
+                how += ", `compile_physics=True` (torch.compile quadrotor step)"
             lines.append(
                 f"| {UAVRL_ID} | {how} | {run['num_envs']} | "
                 f"{run['threads']}{mark} | {run['steps_per_second']:,.0f} | "
@@ -266,6 +279,9 @@ def markdown(report: dict[str, Any]) -> str:
         "|---|---:|---:|---|",
         f"| 1 env (uavrl best, {u['1']['best_threads']} thread(s), vs PyFlyt 1 env) | "
         f"{r['1']:.2f}x | >= {TARGET_RATIO_1:g}x | {'yes' if r['1'] >= TARGET_RATIO_1 else 'no'} |",
+        f"| 1 env, `compile_physics=True` ({u['1_compiled']['best_threads']} thread(s)) vs "
+        f"PyFlyt 1 env | {r['1_compiled']:.2f}x | >= {TARGET_RATIO_1:g}x | "
+        f"{'yes' if r['1_compiled'] >= TARGET_RATIO_1 else 'no'} |",
         f"| {n_many} envs (uavrl best, {u['many']['best_threads']} thread(s), vs PyFlyt "
         f"{pv['num_envs']}-env aggregate) | {r['many']:.0f}x | >= {TARGET_RATIO_MANY:g}x | "
         f"{'yes' if r['many'] >= TARGET_RATIO_MANY else 'no'} |",
@@ -351,6 +367,12 @@ def main(argv: list[str] | None = None) -> int:
         runs.append(run_uavrl(args.num_envs, threads, args.seconds, args.seed, True))
     best = max(runs, key=lambda run: run["steps_per_second"])
     uavrl["many_compiled"] = {"runs": runs, "best_threads": best["threads"], "best": best}
+    runs = []
+    for threads in (1, 2):
+        log(f"uavrl {UAVRL_ID}: 1 env, compile_physics, {threads} thread(s) ...")
+        runs.append(run_uavrl(1, threads, args.seconds, args.seed, compile_physics=True))
+    best = max(runs, key=lambda run: run["steps_per_second"])
+    uavrl["1_compiled"] = {"runs": runs, "best_threads": best["threads"], "best": best}
     uavrl["rates"] = uavrl_rates()
 
     log(f"PyFlyt {PYFLYT_ID}: 1 env, {args.seconds:g} s ...")
@@ -393,6 +415,8 @@ def main(argv: list[str] | None = None) -> int:
             "many": uavrl["many"]["best"]["steps_per_second"] / vector["steps_per_second"],
             "many_compiled": uavrl["many_compiled"]["best"]["steps_per_second"]
             / vector["steps_per_second"],
+            "1_compiled": uavrl["1_compiled"]["best"]["steps_per_second"]
+            / single["steps_per_second"],
         },
         "targets": {"1": TARGET_RATIO_1, "many": TARGET_RATIO_MANY},
     }

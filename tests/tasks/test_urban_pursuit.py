@@ -253,3 +253,20 @@ def test_compiled_sensors_fly_the_same_episodes_bit_for_bit():
         obs_b, rew_b, term_b, trunc_b, _ = fast.step(action)
         assert torch.equal(obs_a, obs_b) and torch.equal(rew_a, rew_b)
         assert torch.equal(term_a, term_b) and torch.equal(trunc_a, trunc_b)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_physics_flies_the_same_trajectory():
+    """compile_physics=True (torch.compile of the quadrotor step) matches eager to rounding."""
+    plain = UrbanPursuitEnv(num_envs=2, density=0)
+    fast = UrbanPursuitEnv(num_envs=2, density=0, compile_physics=True)
+    plain.reset(seed=3)
+    fast.reset(seed=3)
+    gen = torch.Generator().manual_seed(4)
+    for _ in range(30):
+        action = torch.rand(2, 3, generator=gen) * 2 - 1
+        plain.step(action)
+        fast.step(action)
+    # a metre-scale flight: float32 rounding of the fused kernels stays far below a millimetre
+    torch.testing.assert_close(fast.quad.position, plain.quad.position, rtol=0, atol=1e-3)
+    torch.testing.assert_close(fast.quad.velocity, plain.quad.velocity, rtol=0, atol=1e-3)

@@ -984,3 +984,16 @@ def simulate(
         )
         p, v, q, omega, w = _dynamics_core(p, v, q, omega, w, rot, qr, gp, rotor_cmd, wind, d)
     return QuadrotorState(p, v, q, omega, w), ControllerState(vel_int, rate_int)
+
+
+@functools.cache
+def compiled_simulate():
+    """:func:`simulate` compiled by ``torch.compile`` (inductor), for small batches.
+
+    Same arguments and results (to float rounding). At one env it runs the 8 substeps of an
+    agent step about 2x faster (one fused kernel per substep instead of ~100 small ops); at
+    thousands of envs the hand-fused eager code is as fast or faster. Each new batch size,
+    mode or parameter set compiles again (seconds; inductor needs a C++ compiler on the CPU).
+    Returned once per process (cached).
+    """
+    return torch.compile(simulate, dynamic=False)

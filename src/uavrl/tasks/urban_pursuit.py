@@ -66,6 +66,7 @@ from uavrl.physics.quadrotor import (
     ControllerGains,
     ControllerState,
     ControlMode,
+    compiled_simulate,
     hover_state,
     load_quadrotor_params,
     simulate,
@@ -149,6 +150,9 @@ class UrbanPursuitConfig:
     """Body rates are divided by this in the observation (rad/s)."""
     layout: CityLayout = field(default_factory=CityLayout)
     """Building geometry and placement."""
+    compile_physics: bool = False
+    """Run the quadrotor and its controller with torch.compile (about 2x the steps/s at one
+    env; no gain at thousands). The first step compiles for a few seconds."""
     compile_sensors: bool = False
     """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
     first step compiles for 5-20 s). Results are bit-identical."""
@@ -375,7 +379,8 @@ class UrbanPursuitEnv(BatchedEnv):
 
     def _advance(self, action: torch.Tensor) -> None:
         previous = self.quad.position
-        self.quad, self.ctrl = simulate(
+        step = compiled_simulate() if self.config.compile_physics else simulate
+        self.quad, self.ctrl = step(
             self.quad,
             self.ctrl,
             self._command(action),
