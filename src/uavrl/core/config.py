@@ -77,3 +77,24 @@ def config_from_dict(cls: type[T], data: dict[str, Any]) -> T:
             value = tuple(value)
         kwargs[name] = value
     return cls(**kwargs)
+
+
+def coerce_enum(overrides: dict[str, Any], name: str, enum_cls: type) -> None:
+    """Replace ``overrides[name]`` (if present and not already an ``enum_cls``) by the member
+    of that value, in place; ``ValueError`` naming the field and the allowed values."""
+    if name in overrides and not isinstance(overrides[name], enum_cls):
+        try:
+            overrides[name] = enum_cls(overrides[name])
+        except ValueError:
+            allowed = [m.value for m in enum_cls]
+            raise ValueError(f"{name} must be one of {allowed}, got {overrides[name]!r}") from None
+
+
+def apply_overrides(config: T, overrides: dict[str, Any], what: str) -> T:
+    """``config`` with the fields in ``overrides`` replaced, then ``.validate()``-d; an unknown
+    key is a ``ValueError`` naming ``what`` (e.g. "UrbanPursuit") and the known fields."""
+    known = {f.name for f in dataclasses.fields(config)}  # type: ignore[arg-type]
+    unknown = sorted(set(overrides) - known)
+    if unknown:
+        raise ValueError(f"unknown {what} option(s) {unknown}; known: {sorted(known)}")
+    return dataclasses.replace(config, **overrides).validate()  # type: ignore[type-var]

@@ -33,6 +33,26 @@ def shipped_names() -> list[str]:
     return sorted(p.name for p in SHIPPED_DIR.iterdir() if (p / "config.json").is_file())
 
 
+def checkpoint_location(spec: str, alternatives: str) -> tuple[Path, str]:
+    """``(checkpoint directory, label)`` of ``shipped:NAME``, a checkpoint directory or a
+    training run folder; ``alternatives`` ends the error message "policy ... is neither ..."
+    with the forms the caller accepts. Raises ``ValueError`` when there is no such checkpoint."""
+    if spec.startswith("shipped:"):
+        name = spec.split(":", 1)[1]
+        path = SHIPPED_DIR / name
+        if not (path / "config.json").is_file():
+            raise ValueError(
+                f"no shipped policy {name!r}; available: {', '.join(shipped_names()) or 'none'}"
+            )
+        return path, name
+    path = Path(spec)
+    if not path.exists():
+        raise ValueError(f"policy {spec!r} is neither {alternatives}")
+    if (path / "checkpoint" / "config.json").is_file():
+        path = path / "checkpoint"  # a training run folder
+    return path, (path.name if path.name != "checkpoint" else path.parent.name)
+
+
 def resolve_policy(spec: str, task: str = "urban-pursuit", device: str = "cpu") -> ResolvedPolicy:
     """``spec`` -> policy. Raises ``ValueError`` with the allowed forms on a bad spec."""
     from uavrl.algos.checkpoint import load_checkpoint_metadata, load_policy
@@ -50,24 +70,12 @@ def resolve_policy(spec: str, task: str = "urban-pursuit", device: str = "cpu") 
         return ResolvedPolicy(
             PotentialFieldPolicy(UrbanPursuitConfig()), "potential field", {}, "baseline"
         )
-    if spec.startswith("shipped:"):
-        name = spec.split(":", 1)[1]
-        path = SHIPPED_DIR / name
-        if not (path / "config.json").is_file():
-            raise ValueError(
-                f"no shipped policy {name!r}; available: {', '.join(shipped_names()) or 'none'}"
-            )
-        label = name
-    else:
-        path = Path(spec)
-        if not path.exists():
-            raise ValueError(
-                f"policy {spec!r} is neither a checkpoint directory, shipped:NAME "
-                f"(available: {', '.join(shipped_names()) or 'none'}) nor one of {BASELINES}"
-            )
-        if (path / "checkpoint" / "config.json").is_file():
-            path = path / "checkpoint"  # a training run folder
-        label = path.name if path.name != "checkpoint" else path.parent.name
+    baselines = IOT_BASELINES if task == "iot-collection" else BASELINES
+    path, label = checkpoint_location(
+        spec,
+        f"a checkpoint directory, shipped:NAME (available: {', '.join(shipped_names()) or 'none'})"
+        f" nor one of {baselines}",
+    )
     meta = load_checkpoint_metadata(path)
     env_kwargs = dict(meta.get("env_kwargs") or {})
     policy = load_policy(path, device=device)

@@ -515,6 +515,18 @@ def raycast_hv(
     grouping is cached per directions tensor (see :func:`_ray_plan`), so a sensor that casts
     the same ``directions`` tensor every step reads it on the host once.
     """
+    return _checked_hv(
+        _hv_numeric, origins, directions, box_min, box_max, box_active, max_range, arena_min,
+        arena_max, ground,
+    )  # fmt: skip
+
+
+def _checked_hv(
+    numeric, origins, directions, box_min, box_max, box_active, max_range, arena_min=None,
+    arena_max=None, ground=True,
+) -> RaycastResult:  # fmt: skip
+    """:func:`raycast_hv`'s checks and host-side ray plan, then ``numeric`` (the tensor work:
+    :func:`_hv_numeric` or its compiled version)."""
     max_range, directions, shared = _check_inputs(
         origins, directions, box_min, box_max, box_active, max_range, arena_min, arena_max
     )
@@ -523,17 +535,13 @@ def raycast_hv(
             f"raycast_hv needs directions shared by all envs, shape (R, 3); got "
             f"{tuple(directions.shape)} (use raycast for per-env directions)"
         )
-    plan = _hv_plan(origins, directions, box_min)
-    return _hv_numeric(
+    n, r = origins.shape[0], directions.shape[0]
+    # Small batches: launch overhead dominates and one 3-D group (fewer kernels) is faster.
+    plan = _ray_plan(directions, grouped=n * box_min.shape[1] * r >= _GROUPED_MIN_ELEMENTS)
+    return numeric(
         origins, plan, directions, box_min, box_max, box_active, max_range, arena_min,
         arena_max, ground,
     )  # fmt: skip
-
-
-def _hv_plan(origins: Tensor, directions: Tensor, box_min: Tensor) -> _RayPlan:
-    n, r = origins.shape[0], directions.shape[0]
-    # Small batches: launch overhead dominates and one 3-D group (fewer kernels) is faster.
-    return _ray_plan(directions, grouped=n * box_min.shape[1] * r >= _GROUPED_MIN_ELEMENTS)
 
 
 def _hv_numeric(
@@ -586,29 +594,5 @@ def compiled_raycast_hv():
     call it only with a fixed batch (every row at once), not for varying subsets of rows.
     Returned once per process (cached).
     """
-    numeric = torch.compile(_hv_numeric, dynamic=False)
-
-    def compiled(
-        origins: Tensor,
-        directions: Tensor,
-        box_min: Tensor,
-        box_max: Tensor,
-        box_active: Tensor,
-        max_range: float,
-        arena_min: Tensor | None = None,
-        arena_max: Tensor | None = None,
-        ground: bool = True,
-    ) -> RaycastResult:
-        # checks and the host-side ray plan stay eager; only the tensor work is compiled
-        max_range, directions, shared = _check_inputs(
-            origins, directions, box_min, box_max, box_active, max_range, arena_min, arena_max
-        )
-        if not shared:
-            raise ValueError("compiled_raycast_hv needs directions shared by all envs (R, 3)")
-        plan = _hv_plan(origins, directions, box_min)
-        return numeric(
-            origins, plan, directions, box_min, box_max, box_active, max_range, arena_min,
-            arena_max, ground,
-        )  # fmt: skip
-
-    return compiled
+    # The checks and the host-side ray plan stay eager; only the tensor work is compiled.
+    return functools.partial(_checked_hv, torch.compile(_hv_numeric, dynamic=False))

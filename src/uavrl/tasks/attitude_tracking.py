@@ -107,13 +107,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from uavrl.core.config import apply_overrides
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.fixed_wing import (
     FixedWingParams,
@@ -356,14 +357,10 @@ class AttitudeTrackingConfig:
 
 
 def _config_from_kwargs(config: AttitudeTrackingConfig | None, kwargs: dict[str, Any]):
-    config = config or AttitudeTrackingConfig()
+    kwargs = dict(kwargs)
     if "change" in kwargs:
         kwargs["change"] = parse_change(kwargs["change"])
-    known = set(AttitudeTrackingConfig.__dataclass_fields__)
-    unknown = sorted(set(kwargs) - known)
-    if unknown:
-        raise ValueError(f"unknown AttitudeTracking option(s) {unknown}; known: {sorted(known)}")
-    return replace(config, **kwargs).validate()
+    return apply_overrides(config or AttitudeTrackingConfig(), kwargs, "AttitudeTracking")
 
 
 @dataclass(frozen=True)

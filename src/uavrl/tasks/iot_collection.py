@@ -114,13 +114,14 @@ from __future__ import annotations
 
 import enum
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from uavrl.core.config import apply_overrides, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.kinematic import KinematicState, kinematic_step, load_kinematic_params
 from uavrl.sensors.radio import (
@@ -306,27 +307,13 @@ class IoTCollectionConfig:
         return (0.95 * self.region_size, 0.95 * self.region_size)
 
 
-def _enum_field(kwargs: dict[str, Any], name: str, enum_cls: type[enum.Enum]) -> None:
-    if name in kwargs and not isinstance(kwargs[name], enum_cls):
-        try:
-            kwargs[name] = enum_cls(kwargs[name])
-        except ValueError:
-            allowed = [m.value for m in enum_cls]
-            raise ValueError(f"{name} must be one of {allowed}, got {kwargs[name]!r}") from None
-
-
 def config_from_kwargs(config: IoTCollectionConfig | None, kwargs: dict[str, Any]):
     """``config`` (default: the default config) with ``kwargs`` applied, validated."""
-    config = config or IoTCollectionConfig()
     kwargs = dict(kwargs)
-    _enum_field(kwargs, "layout", Layout)
-    _enum_field(kwargs, "allocation_mode", AllocationMode)
-    _enum_field(kwargs, "data_visibility", DataVisibility)
-    known = set(IoTCollectionConfig.__dataclass_fields__)
-    unknown = sorted(set(kwargs) - known)
-    if unknown:
-        raise ValueError(f"unknown IoTCollection option(s) {unknown}; known: {sorted(known)}")
-    return replace(config, **kwargs).validate()
+    coerce_enum(kwargs, "layout", Layout)
+    coerce_enum(kwargs, "allocation_mode", AllocationMode)
+    coerce_enum(kwargs, "data_visibility", DataVisibility)
+    return apply_overrides(config or IoTCollectionConfig(), kwargs, "IoTCollection")
 
 
 def nominal_layout(layout: Layout, num_devices: int, region_size: float) -> np.ndarray:

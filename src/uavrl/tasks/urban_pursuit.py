@@ -54,13 +54,14 @@ Reset options: ``{"density": percent}`` changes the obstacle density from this r
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from uavrl.core.config import apply_overrides, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.quadrotor import (
     ControllerGains,
@@ -214,20 +215,9 @@ class UrbanPursuitConfig:
 
 
 def _config_from_kwargs(config: UrbanPursuitConfig | None, kwargs: dict[str, Any]):
-    config = config or UrbanPursuitConfig()
-    if "control_mode" in kwargs and isinstance(kwargs["control_mode"], str):
-        try:
-            kwargs["control_mode"] = ControlMode(kwargs["control_mode"])
-        except ValueError:
-            allowed = [m.value for m in ControlMode]
-            raise ValueError(
-                f"control_mode must be one of {allowed}, got {kwargs['control_mode']!r}"
-            ) from None
-    known = set(UrbanPursuitConfig.__dataclass_fields__)
-    unknown = sorted(set(kwargs) - known)
-    if unknown:
-        raise ValueError(f"unknown UrbanPursuit option(s) {unknown}; known: {sorted(known)}")
-    return replace(config, **kwargs).validate()
+    kwargs = dict(kwargs)
+    coerce_enum(kwargs, "control_mode", ControlMode)
+    return apply_overrides(config or UrbanPursuitConfig(), kwargs, "UrbanPursuit")
 
 
 class UrbanPursuitEnv(BatchedEnv):

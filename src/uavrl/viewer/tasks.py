@@ -59,28 +59,15 @@ def _metric(episode: dict[str, torch.Tensor], key: str, digits: int = 4) -> floa
 def _load_checkpoint(spec: str, env_id: str, what: str) -> tuple[Any, str, dict[str, Any]]:
     """A checkpoint (PATH, run folder or ``shipped:NAME``) trained on ``env_id``."""
     from uavrl.algos.checkpoint import load_checkpoint_metadata, load_policy
-    from uavrl.eval.policies import SHIPPED_DIR, shipped_names
+    from uavrl.eval.policies import checkpoint_location
 
-    if spec.startswith("shipped:"):
-        name = spec.split(":", 1)[1]
-        path = SHIPPED_DIR / name
-        if not (path / "config.json").is_file():
-            raise ValueError(
-                f"no shipped policy {name!r}; available: {', '.join(shipped_names()) or 'none'}"
-            )
-    else:
-        path = Path(spec)
-        if not path.exists():
-            raise ValueError(f"policy {spec!r} is neither {what} nor a checkpoint directory")
-        if (path / "checkpoint" / "config.json").is_file():
-            path = path / "checkpoint"  # a training run folder
+    path, label = checkpoint_location(spec, f"{what} nor a checkpoint directory")
     meta = load_checkpoint_metadata(path)
     if meta.get("env_id") != env_id:
         raise ValueError(f"policy {spec!r} was trained on {meta.get('env_id')}, not {env_id}")
     env_kwargs = dict(meta.get("env_kwargs") or {})
     env_kwargs.pop("num_envs", None)
     env_kwargs.pop("device", None)
-    label = path.name if path.name != "checkpoint" else path.parent.name
     return load_policy(path), label, env_kwargs
 
 
