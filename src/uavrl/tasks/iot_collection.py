@@ -462,7 +462,6 @@ class IoTCollectionEnv(BatchedEnv):
         self.initial_data = torch.zeros(n, n_dev, dtype=torch.float64, device=dev)
         self.remaining_data = torch.zeros(n, n_dev, dtype=torch.float64, device=dev)
         self.rates = torch.zeros(n, n_dev, device=dev)
-        self.served = torch.zeros(n, n_dev, dtype=torch.bool, device=dev)
         self.collected_step = torch.zeros(n, dtype=torch.float64, device=dev)
         self.flight_time = torch.zeros(n, device=dev)
         self.prev_distance = torch.zeros(n, device=dev)
@@ -600,7 +599,6 @@ class IoTCollectionEnv(BatchedEnv):
         self.speed_violations[rows] = 0.0
         self.acceleration_violations[rows] = 0.0
         self.below_reserve[rows] = False
-        self.served[rows] = False
         self.allocation[rows] = -1
         self.rates[rows] = self._link_rates(self.state.position[rows], rows)
 
@@ -646,7 +644,6 @@ class IoTCollectionEnv(BatchedEnv):
         # An upload that leaves less than one bit finishes the device (float rounding).
         self.remaining_data = torch.where(self.remaining_data < 1.0, 0.0, self.remaining_data)
         self.collected_step = collected.sum(dim=-1)
-        self.served = served & (collected > 0)
 
         self.step_overspeed = step.commanded_speed > cfg.speed_limit
         self.step_overaccel = step.commanded_acceleration_norm > cfg.acceleration_limit + 1e-6
