@@ -212,3 +212,23 @@ def test_resume_rejects_another_algorithm(tmp_path):
     saved_agent("sac", tmp_path / "ckpt")
     with pytest.raises(CheckpointError, match="cannot resume ddpg from a sac"):
         ddpg.train(PointMassEnv(4), TINY_DDPG, progress=False, resume_from=tmp_path / "ckpt")
+
+
+def test_snapshots_are_kept_and_equal_a_run_stopped_there(tmp_path):
+    """snapshot_every keeps the weights of the first checkpoint at or after each multiple;
+    training with --steps <that step> reproduces a snapshot exactly."""
+    config = dataclasses.replace(
+        TINY_DDPG, steps=400, checkpoint_every=40, snapshot_every=100, log_every=40
+    )
+    ddpg.train(PointMassEnv(4), config, out_dir=tmp_path / "long", progress=False)
+    snapshots = sorted(p.name for p in (tmp_path / "long" / "snapshots").iterdir())
+    # checkpoints every 40 of 4-env steps: 40, 80, 120 (first >= 100), ..., 200, ..., 320, 400
+    assert snapshots == [f"step_{s:09d}" for s in (120, 200, 320, 400)]
+    assert not (tmp_path / "long" / "snapshots" / "step_000000200" / "train_state.pt").exists()
+
+    short = dataclasses.replace(config, steps=200, snapshot_every=0)
+    ddpg.train(PointMassEnv(4), short, out_dir=tmp_path / "short", progress=False)
+    kept = safetensors.torch.load_file(tmp_path / "long/snapshots/step_000000200/model.safetensors")
+    again = safetensors.torch.load_file(tmp_path / "short/checkpoint/model.safetensors")
+    assert kept.keys() == again.keys()
+    assert all(torch.equal(kept[k], again[k]) for k in kept)

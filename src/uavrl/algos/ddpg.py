@@ -96,6 +96,9 @@ class DDPGConfig:
     """Env steps between progress.csv rows."""
     checkpoint_every: int = 20_000
     """Env steps between checkpoints (0 = only at the end); needs out_dir."""
+    snapshot_every: int = 0
+    """Env steps between kept copies of the weights in out_dir/snapshots/step_N, for
+    choosing a checkpoint afterwards (0 = keep none); the latest is always in checkpoint/."""
 
     def __post_init__(self) -> None:
         check_config(
@@ -111,8 +114,14 @@ class DDPGConfig:
             ),
             unit=("gamma", "tau"),
         )
-        if self.updates_per_step < 0 or self.learning_starts < 0 or self.checkpoint_every < 0:
-            raise ValueError("updates_per_step, learning_starts, checkpoint_every must be >= 0")
+        if (
+            self.updates_per_step < 0
+            or self.learning_starts < 0
+            or min(self.checkpoint_every, self.snapshot_every) < 0
+        ):
+            raise ValueError(
+                "updates_per_step, learning_starts, checkpoint_every, snapshot_every must be >= 0"
+            )
 
     @classmethod
     def paper(cls) -> DDPGConfig:

@@ -94,6 +94,9 @@ class HPPOConfig:
     """Env steps between progress.csv rows."""
     checkpoint_every: int = 200_000
     """Env steps between checkpoints (0 = only at the end); needs out_dir."""
+    snapshot_every: int = 0
+    """Env steps between kept copies of the weights in out_dir/snapshots/step_N, for
+    choosing a checkpoint afterwards (0 = keep none); the latest is always in checkpoint/."""
     path_dim: int = 0
     """Size of the path command; filled in from the env by train (0 = not yet known)."""
     num_slots: int = 0
@@ -110,8 +113,8 @@ class HPPOConfig:
             ),
             unit=("gamma", "gae_lambda"),
         )  # fmt: skip
-        if min(self.checkpoint_every, self.vf_coef, self.ent_coef) < 0:
-            raise ValueError("checkpoint_every, vf_coef, ent_coef must be >= 0")
+        if min(self.checkpoint_every, self.vf_coef, self.ent_coef, self.snapshot_every) < 0:
+            raise ValueError("checkpoint_every, snapshot_every, vf_coef, ent_coef must be >= 0")
 
     @property
     def spec(self) -> HybridSpec:
@@ -476,7 +479,7 @@ def train(
         algo=ALGO, config=config, obs_dim=obs_dim, act_dim=act_dim, num_envs=num_envs,
         start_step=start_step, total_steps=config.steps, log_every=config.log_every,
         checkpoint_every=config.checkpoint_every, out_dir=out_dir, progress=progress,
-        env_id=env_id, env_kwargs=env_kwargs,
+        env_id=env_id, env_kwargs=env_kwargs, snapshot_every=config.snapshot_every,
     )  # fmt: skip
 
     def save() -> None:

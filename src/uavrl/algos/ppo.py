@@ -92,6 +92,9 @@ class PPOConfig:
     """Env steps between progress.csv rows."""
     checkpoint_every: int = 100_000
     """Env steps between checkpoints (0 = only at the end); needs out_dir."""
+    snapshot_every: int = 0
+    """Env steps between kept copies of the weights in out_dir/snapshots/step_N, for
+    choosing a checkpoint afterwards (0 = keep none); the latest is always in checkpoint/."""
 
     def __post_init__(self) -> None:
         check_config(
@@ -108,8 +111,19 @@ class PPOConfig:
             ),
             unit=("gamma", "gae_lambda"),
         )
-        if min(self.target_kl, self.checkpoint_every, self.vf_coef, self.ent_coef) < 0:
-            raise ValueError("target_kl, checkpoint_every, vf_coef, ent_coef must be >= 0")
+        if (
+            min(
+                self.target_kl,
+                self.checkpoint_every,
+                self.vf_coef,
+                self.ent_coef,
+                self.snapshot_every,
+            )
+            < 0
+        ):
+            raise ValueError(
+                "target_kl, checkpoint_every, snapshot_every, vf_coef, ent_coef must be >= 0"
+            )
 
 
 PRESETS: dict[str, Callable[[], PPOConfig]] = {"default": PPOConfig}

@@ -90,6 +90,9 @@ class TD3Config:
     """Env steps between progress.csv rows."""
     checkpoint_every: int = 100_000
     """Env steps between checkpoints (0 = only at the end); needs out_dir."""
+    snapshot_every: int = 0
+    """Env steps between kept copies of the weights in out_dir/snapshots/step_N, for
+    choosing a checkpoint afterwards (0 = keep none); the latest is always in checkpoint/."""
 
     def __post_init__(self) -> None:
         check_config(
@@ -106,8 +109,18 @@ class TD3Config:
             ),
             unit=("gamma", "tau"),
         )
-        if min(self.updates_per_step, self.learning_starts, self.checkpoint_every) < 0:
-            raise ValueError("updates_per_step, learning_starts, checkpoint_every must be >= 0")
+        if (
+            min(
+                self.updates_per_step,
+                self.learning_starts,
+                self.checkpoint_every,
+                self.snapshot_every,
+            )
+            < 0
+        ):
+            raise ValueError(
+                "updates_per_step, learning_starts, checkpoint_every, snapshot_every must be >= 0"
+            )
 
 
 @dataclass

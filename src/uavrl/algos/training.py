@@ -29,6 +29,7 @@ from uavrl.algos.checkpoint import save_checkpoint
 from uavrl.algos.logger import EpisodeStats, RunLogger
 
 CHECKPOINT_DIR = "checkpoint"
+SNAPSHOT_DIR = "snapshots"
 
 
 @dataclass(frozen=True)
@@ -127,6 +128,7 @@ class TrainingRun:
         progress: bool,
         env_id: str | None,
         env_kwargs: dict[str, Any] | None,
+        snapshot_every: int = 0,
     ) -> None:
         try:  # reject unserialisable kwargs before training, not at the first checkpoint
             json.dumps(env_kwargs or {})
@@ -147,6 +149,11 @@ class TrainingRun:
         self.start_time = time.perf_counter()
         self.next_log = start_step + log_every
         self.next_checkpoint = start_step + checkpoint_every if checkpoint_every > 0 else math.inf
+        # Snapshots fall on multiples of snapshot_every, so a resumed run keeps the same grid.
+        self.snapshot_every = snapshot_every
+        self.next_snapshot = (
+            (start_step // snapshot_every + 1) * snapshot_every if snapshot_every > 0 else math.inf
+        )
         self.bar = tqdm(
             total=total_steps,
             initial=start_step,
@@ -197,21 +204,25 @@ class TrainingRun:
         return False
 
     def save(self, modules: dict[str, nn.Module], train_state: dict[str, Any]) -> Path | None:
-        """Write the checkpoint (no-op without ``out_dir``)."""
+        """Write the checkpoint (no-op without ``out_dir``); when a snapshot is due, also a
+        copy of the weights (no train state) in ``out_dir/snapshots/step_<step>``."""
         if self.checkpoint_path is None:
             return None
-        self.saved = save_checkpoint(
-            self.checkpoint_path,
-            algo=self.algo,
-            config=self.config,
-            modules=modules,
-            obs_dim=self.obs_dim,
-            act_dim=self.act_dim,
-            step=self.step,
-            train_state=train_state,
-            env_id=self.env_id,
-            env_kwargs=self.env_kwargs,
-        )
+        common = {
+            "algo": self.algo,
+            "config": self.config,
+            "modules": modules,
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "step": self.step,
+            "env_id": self.env_id,
+            "env_kwargs": self.env_kwargs,
+        }
+        self.saved = save_checkpoint(self.checkpoint_path, train_state=train_state, **common)
+        if self.step >= self.next_snapshot:
+            assert self.out_dir is not None
+            save_checkpoint(self.out_dir / SNAPSHOT_DIR / f"step_{self.step:09d}", **common)
+            self.next_snapshot = (self.step // self.snapshot_every + 1) * self.snapshot_every
         return self.saved
 
     def close(self) -> None:
@@ -337,6 +348,7 @@ def start_run(
         progress=progress,
         env_id=env_id,
         env_kwargs=env_kwargs,
+        snapshot_every=config.snapshot_every,
     )
 
 
