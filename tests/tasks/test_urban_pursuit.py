@@ -270,3 +270,45 @@ def test_compiled_physics_flies_the_same_trajectory():
     # a metre-scale flight: float32 rounding of the fused kernels stays far below a millimetre
     torch.testing.assert_close(fast.quad.position, plain.quad.position, rtol=0, atol=1e-3)
     torch.testing.assert_close(fast.quad.velocity, plain.quad.velocity, rtol=0, atol=1e-3)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_building_contact_matches_eager_and_a_plain_loop():
+    """The compiled collision check (compile_sensors) equals eager and a per-box loop."""
+    from uavrl.tasks.urban_pursuit import _building_contact, _compiled_building_contact
+
+    gen = torch.Generator().manual_seed(5)
+    n, b, radius = 256, 6, 0.4
+    box_min = torch.rand(n, b, 3, generator=gen) * 10
+    box_max = box_min + 0.5 + torch.rand(n, b, 3, generator=gen) * 3
+    box_active = torch.rand(n, b, generator=gen) < 0.7
+    # around the first box, within 1 m of it: contact and no contact both frequent
+    low, high = box_min[:, 0] - 1.0, box_max[:, 0] + 1.0
+    position = low + (high - low) * torch.rand(n, 3, generator=gen)
+    expected = torch.zeros(n, dtype=torch.bool)
+    for i in range(n):
+        for j in range(b):
+            if not box_active[i, j]:
+                continue
+            nearest = torch.minimum(torch.maximum(position[i], box_min[i, j]), box_max[i, j])
+            expected[i] |= bool((position[i] - nearest).norm() < radius)
+    eager = _building_contact(position, box_min, box_max, box_active, radius)
+    compiled = _compiled_building_contact()(position, box_min, box_max, box_active, radius)
+    assert 0.2 < expected.float().mean() < 0.9  # both outcomes occur often
+    assert torch.equal(eager, expected) and torch.equal(compiled, expected)
+
+
+def test_ray_penalty_ground_adds_the_down_rays_inverse_distance():
+    """ray_penalty_ground=True subtracts ray_penalty / h for the down ray's ground hit."""
+    kwargs = dict(num_envs=8, density=0, start_altitude_min=2.0, start_altitude_max=3.0)
+    plain = UrbanPursuitEnv(**kwargs)
+    ground = UrbanPursuitEnv(**kwargs, ray_penalty_ground=True)
+    plain.reset(seed=4)
+    ground.reset(seed=4)
+    action = torch.zeros(8, 3)
+    _, rew_plain, *_ = plain.step(action)
+    _, rew_ground, *_ = ground.step(action)
+    down = ground.ray_distance[:, -1]
+    assert bool((ground.ray_kind[:, -1] == HitKind.GROUND).all()) and bool((down < 5.0).all())
+    expected = ground.config.ray_penalty / down.clamp_min(0.25)
+    torch.testing.assert_close(rew_plain - rew_ground, expected)

@@ -33,6 +33,7 @@ Reward per agent step (``d`` = drone-target distance, m)::
     r = -0.01                                   (time penalty: do not hover)
         + shaping_per_metre * (d_prev - d)       (approach the target)
         - ray_penalty * sum_rays [building hit at h < ray_penalty_range] / max(h, 0.25)
+                                                (ground hits too if ray_penalty_ground)
         + 1   and terminate on reaching the target (d < reach_radius)
         - 1   and terminate on collision (building or ground) or on getting too far
               (d > max_distance, or leaving the arena or flying above its ceiling)
@@ -53,6 +54,7 @@ Reset options: ``{"density": percent}`` changes the obstacle density from this r
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,7 +74,13 @@ from uavrl.physics.quadrotor import (
     load_quadrotor_params,
     simulate,
 )
-from uavrl.sensors.raycast import HitKind, compiled_raycast_hv, ray_directions, raycast_hv
+from uavrl.sensors.raycast import (
+    HitKind,
+    compiled_raycast_hv,
+    point_box_distance,
+    ray_directions,
+    raycast_hv,
+)
 from uavrl.tasks.city import CityLayout, place_buildings
 
 ENV_ID = "uavrl/UrbanPursuit-v0"
@@ -143,6 +151,9 @@ class UrbanPursuitConfig:
     """Weight of the inverse-distance penalty of rays hitting buildings."""
     ray_penalty_range: float = 5.0
     """Only building hits closer than this are penalised (m)."""
+    ray_penalty_ground: bool = False
+    """Penalise ground hits (the down ray) like building hits: discourages skimming the
+    ground at speed, the main cause of crashes of policies trained without it."""
     safety_distance: float = 2.0
     """Cost is 1 when the nearest building ray is shorter than this (m)."""
     obs_distance_scale: float = 50.0
@@ -155,8 +166,8 @@ class UrbanPursuitConfig:
     """Run the quadrotor and its controller with torch.compile (about 2x the steps/s at one
     env; no gain at thousands). The first step compiles for a few seconds."""
     compile_sensors: bool = False
-    """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
-    first step compiles for 5-20 s). Results are bit-identical."""
+    """Cast the rays of full-batch steps and check collisions with torch.compile (faster at
+    thousands of envs; the first step compiles for 5-20 s). Results are bit-identical."""
 
     def validate(self) -> UrbanPursuitConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
@@ -287,6 +298,7 @@ class UrbanPursuitEnv(BatchedEnv):
         )
         self._max_thrust = float(self.params.max_total_thrust)
         self._yaw_north = torch.zeros(n, 1, device=dev)
+        self._term_constants = _TermConstants.of(cfg)
 
     # ------------------------------------------------------------------ reset
     def _apply_options(self, options: dict[str, Any]) -> None:
@@ -406,36 +418,20 @@ class UrbanPursuitEnv(BatchedEnv):
 
     def _evaluate(self) -> StepOutcome:
         cfg = self.config
-        position = self.quad.position
-        distance = (self.target_position - position).norm(dim=-1)
-        reached = distance < cfg.reach_radius
-
-        # Collision: the drone's sphere touches a building, or the ground.
-        lo, hi = self.box_min, self.box_max
-        gap = torch.maximum(lo - position[:, None], position[:, None] - hi).clamp_min(0.0)
-        to_box = gap.norm(dim=-1).masked_fill(~self.box_active, math.inf)
-        hit_building = (to_box < cfg.drone_radius).any(dim=-1)
-        altitude = -position[:, 2]
-        hit_ground = altitude < cfg.drone_radius
-        collision = (hit_building | hit_ground) & ~reached
-        outside = (position[:, :2].abs() > cfg.arena_half_size).any(dim=-1) | (
-            altitude > cfg.ceiling
-        )
-        too_far = ((distance > cfg.max_distance) | outside) & ~reached & ~collision
-
-        building_ray = self.ray_kind == HitKind.BUILDING
-        near = building_ray & (self.ray_distance < cfg.ray_penalty_range)
-        proximity = (near / self.ray_distance.clamp_min(0.25)).sum(dim=-1)
-        reward = (
-            -0.01
-            + cfg.shaping_per_metre * (self.prev_distance - distance)
-            - cfg.ray_penalty * proximity
-            + reached.float()
-            - (collision | too_far).float()
+        # The compiled check serves the full batch only, like the compiled raycast.
+        contact = _compiled_building_contact() if cfg.compile_sensors else _building_contact
+        distance, reached, collision, too_far, reward, cost = _step_terms(
+            self.quad.position,
+            self.target_position,
+            contact(
+                self.quad.position, self.box_min, self.box_max, self.box_active, cfg.drone_radius
+            ),
+            self.ray_kind,
+            self.ray_distance,
+            self.prev_distance,
+            self._term_constants,
         )
         self.prev_distance = distance
-        nearest_building = torch.where(building_ray, self.ray_distance, math.inf).amin(dim=-1)
-        cost = (collision | (nearest_building < cfg.safety_distance)).float()
         elapsed = (self.episode_length + 1).float() * self.agent_dt
         metrics = {
             "success": reached.float(),
@@ -487,6 +483,86 @@ class UrbanPursuitEnv(BatchedEnv):
             "ray_distance": self.ray_distance[row].tolist(),
             "ray_kind": self.ray_kind[row].tolist(),
         }
+
+
+@dataclass(frozen=True)
+class _TermConstants:
+    """The scalars :func:`_step_terms` needs (plain floats: constants when compiled)."""
+
+    reach_radius: float
+    drone_radius: float
+    arena_half_size: float
+    ceiling: float
+    max_distance: float
+    ray_penalty_range: float
+    ray_penalty: float
+    ray_penalty_ground: bool
+    shaping_per_metre: float
+    safety_distance: float
+
+    @classmethod
+    def of(cls, cfg: UrbanPursuitConfig) -> _TermConstants:
+        return cls(**{f: getattr(cfg, f) for f in cls.__dataclass_fields__})
+
+
+def _building_contact(
+    position: torch.Tensor,
+    box_min: torch.Tensor,
+    box_max: torch.Tensor,
+    box_active: torch.Tensor,
+    radius: float,
+) -> torch.Tensor:
+    """``(N,)`` bool: the sphere of ``radius`` m at ``position (N, 3)`` touches an active box
+    (``box_min``, ``box_max`` ``(N, B, 3)``, ``box_active (N, B)``), NED metres."""
+    return (point_box_distance(position, box_min, box_max, box_active) < radius).any(dim=-1)
+
+
+@functools.cache
+def _compiled_building_contact():
+    """:func:`_building_contact` compiled by ``torch.compile``: one fused loop instead of a
+    dozen ``(N, B, 3)`` temporaries at thousands of envs. Returned once per process."""
+    return torch.compile(_building_contact, dynamic=False)
+
+
+def _step_terms(
+    position: torch.Tensor,
+    target_position: torch.Tensor,
+    hit_building: torch.Tensor,
+    ray_kind: torch.Tensor,
+    ray_distance: torch.Tensor,
+    prev_distance: torch.Tensor,
+    k: _TermConstants,
+) -> tuple[torch.Tensor, ...]:
+    """Per-row outcome of a step (reward and termination as in the module docstring).
+
+    Shapes: ``position``, ``target_position`` ``(N, 3)`` m NED; ``hit_building (N,)`` bool;
+    rays ``(N, R)``; ``prev_distance (N,)`` m. Returns ``(distance m, reached, collision,
+    too_far, reward, cost)``, each ``(N,)``.
+    """
+    distance = (target_position - position).norm(dim=-1)
+    reached = distance < k.reach_radius
+    altitude = -position[:, 2]
+    hit_ground = altitude < k.drone_radius
+    collision = (hit_building | hit_ground) & ~reached
+    outside = (position[:, :2].abs() > k.arena_half_size).any(dim=-1) | (altitude > k.ceiling)
+    too_far = ((distance > k.max_distance) | outside) & ~reached & ~collision
+
+    building_ray = ray_kind == HitKind.BUILDING
+    penalised = (
+        building_ray | (ray_kind == HitKind.GROUND) if k.ray_penalty_ground else building_ray
+    )
+    near = penalised & (ray_distance < k.ray_penalty_range)
+    proximity = (near / ray_distance.clamp_min(0.25)).sum(dim=-1)
+    reward = (
+        -0.01
+        + k.shaping_per_metre * (prev_distance - distance)
+        - k.ray_penalty * proximity
+        + reached.float()
+        - (collision | too_far).float()
+    )
+    nearest_building = torch.where(building_ray, ray_distance, math.inf).amin(dim=-1)
+    cost = (collision | (nearest_building < k.safety_distance)).float()
+    return distance, reached, collision, too_far, reward, cost
 
 
 def make_batched(num_envs: int = 1, device: str | torch.device | None = "cpu", **kwargs: Any):
