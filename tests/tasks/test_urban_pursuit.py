@@ -272,10 +272,9 @@ def test_compiled_physics_flies_the_same_trajectory():
     torch.testing.assert_close(fast.quad.velocity, plain.quad.velocity, rtol=0, atol=1e-3)
 
 
-@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
-def test_compiled_building_contact_matches_eager_and_a_plain_loop():
-    """The compiled collision check (compile_sensors) equals eager and a per-box loop."""
-    from uavrl.tasks.urban_pursuit import _building_contact, _compiled_building_contact
+def test_building_contact_matches_a_plain_loop():
+    """The batched sphere-box contact check equals a per-box closest-point loop."""
+    from uavrl.tasks.urban_pursuit import _building_contact
 
     gen = torch.Generator().manual_seed(5)
     n, b, radius = 256, 6, 0.4
@@ -292,10 +291,9 @@ def test_compiled_building_contact_matches_eager_and_a_plain_loop():
                 continue
             nearest = torch.minimum(torch.maximum(position[i], box_min[i, j]), box_max[i, j])
             expected[i] |= bool((position[i] - nearest).norm() < radius)
-    eager = _building_contact(position, box_min, box_max, box_active, radius)
-    compiled = _compiled_building_contact()(position, box_min, box_max, box_active, radius)
+    batched = _building_contact(position, box_min, box_max, box_active, radius)
     assert 0.2 < expected.float().mean() < 0.9  # both outcomes occur often
-    assert torch.equal(eager, expected) and torch.equal(compiled, expected)
+    assert torch.equal(batched, expected)
 
 
 def test_ray_penalty_ground_adds_the_down_rays_inverse_distance():

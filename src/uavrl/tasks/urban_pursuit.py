@@ -54,7 +54,6 @@ Reset options: ``{"density": percent}`` changes the obstacle density from this r
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass, field
 from typing import Any
@@ -166,8 +165,8 @@ class UrbanPursuitConfig:
     """Run the quadrotor and its controller with torch.compile (about 2x the steps/s at one
     env; no gain at thousands). The first step compiles for a few seconds."""
     compile_sensors: bool = False
-    """Cast the rays of full-batch steps and check collisions with torch.compile (faster at
-    thousands of envs; the first step compiles for 5-20 s). Results are bit-identical."""
+    """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
+    first step compiles for 5-20 s). Results are bit-identical."""
 
     def validate(self) -> UrbanPursuitConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
@@ -418,12 +417,10 @@ class UrbanPursuitEnv(BatchedEnv):
 
     def _evaluate(self) -> StepOutcome:
         cfg = self.config
-        # The compiled check serves the full batch only, like the compiled raycast.
-        contact = _compiled_building_contact() if cfg.compile_sensors else _building_contact
         distance, reached, collision, too_far, reward, cost = _step_terms(
             self.quad.position,
             self.target_position,
-            contact(
+            _building_contact(
                 self.quad.position, self.box_min, self.box_max, self.box_active, cfg.drone_radius
             ),
             self.ray_kind,
@@ -515,13 +512,6 @@ def _building_contact(
     """``(N,)`` bool: the sphere of ``radius`` m at ``position (N, 3)`` touches an active box
     (``box_min``, ``box_max`` ``(N, B, 3)``, ``box_active (N, B)``), NED metres."""
     return (point_box_distance(position, box_min, box_max, box_active) < radius).any(dim=-1)
-
-
-@functools.cache
-def _compiled_building_contact():
-    """:func:`_building_contact` compiled by ``torch.compile``: one fused loop instead of a
-    dozen ``(N, B, 3)`` temporaries at thousands of envs. Returned once per process."""
-    return torch.compile(_building_contact, dynamic=False)
 
 
 def _step_terms(
