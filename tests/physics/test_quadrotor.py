@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 from pathlib import Path
 
 import pytest
@@ -407,3 +408,34 @@ def test_rotor_layout_with_com_outside_is_rejected(iris):
     shifted[:, 0] += 0.5  # all rotors 0.5 m ahead of the CoM
     with pytest.raises(ValueError, match="rotor_positions"):
         iris.replace(rotor_positions=shifted)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_simulate_matches_eager_in_raw_mode_with_wind(iris, gains):
+    """compiled_simulate (pointwise tables under torch.compile) flies eager's trajectory to
+    float rounding; RAW mode and wind here, VELOCITY mode in the urban-pursuit env test."""
+    from uavrl.physics.quadrotor import compiled_simulate
+
+    gen = torch.Generator().manual_seed(7)
+    n = 3
+    eager_state, eager_ctrl = hover_state(n, iris), ControllerState.zeros(n)
+    fast_state, fast_ctrl = hover_state(n, iris), ControllerState.zeros(n)
+    wind = torch.tensor([[2.0, -1.0, 0.0], [0.0, 3.0, 0.5], [-4.0, 0.0, 0.0]])
+    hover_thrust = MASS * G
+    for _ in range(45):  # 1.5 s of random thrust and body-rate commands
+        command = torch.cat(
+            [
+                hover_thrust * (0.9 + 0.2 * torch.rand(n, 1, generator=gen)),
+                0.6 * (torch.rand(n, 3, generator=gen) * 2 - 1),
+            ],
+            dim=1,
+        )
+        args = (command, ControlMode.RAW, iris, gains)
+        eager_state, eager_ctrl = simulate(eager_state, eager_ctrl, *args, wind=wind)
+        fast_state, fast_ctrl = compiled_simulate()(fast_state, fast_ctrl, *args, wind=wind)
+    assert float(eager_state.velocity.norm(dim=-1).min()) > 0.3  # every vehicle really flew
+    for name in ("position", "velocity", "quaternion", "angular_velocity", "rotor_speed"):
+        scale = 1.0 if name != "rotor_speed" else 1000.0  # rad/s: ~1000 at hover
+        torch.testing.assert_close(
+            getattr(fast_state, name), getattr(eager_state, name), rtol=0, atol=1e-3 * scale
+        )

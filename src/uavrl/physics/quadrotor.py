@@ -393,13 +393,52 @@ class _Tables:
             self._by_rows[n] = out
         return out
 
+    def pointwise(self) -> _Tables:
+        """This table with every matrix as a :class:`_ConstMatrix` and the vectors left to
+        broadcast: the form :func:`compiled_simulate` traces (cached)."""
+        out = vars(self).get("_pointwise")
+        if out is None:
+            out = _Tables.__new__(_Tables)
+            for name, value in vars(self).items():
+                if isinstance(value, torch.Tensor) and value.dim() == 2:
+                    value = _ConstMatrix(value)
+                setattr(out, name, value)
+            out._by_rows = {}
+            self._pointwise = out
+        return out
+
 
 _MM_ADD_ROWS = 256
 """From this many rows on, ``mm(a, b) + bias`` instead of ``addmm(bias, a, b)`` (faster there
 on CPU; ``addmm`` has the lower launch cost for small batches)."""
 
 
-def _addmm(bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+class _ConstMatrix:
+    """A constant ``(k, m)`` table multiplied as a broadcast product and a sum over ``k``.
+
+    For :func:`compiled_simulate`: under ``torch.compile`` a ``torch.mm`` is an external BLAS
+    call that splits the step into many kernels, while this form is pointwise once inductor
+    unrolls the short sum (``unroll_reductions_threshold``), so the controller, mixer and
+    physics of a substep fuse into few kernels.
+    """
+
+    def __init__(self, matrix: torch.Tensor) -> None:
+        self.matrix = matrix
+
+    def apply(self, x: torch.Tensor) -> torch.Tensor:
+        """``x @ matrix`` for ``x`` ``(N, k)`` -> ``(N, m)``."""
+        return (x.unsqueeze(-1) * self.matrix).sum(dim=-2)
+
+
+def _mm(a: torch.Tensor, b: torch.Tensor | _ConstMatrix) -> torch.Tensor:
+    if isinstance(b, _ConstMatrix):
+        return b.apply(a)
+    return torch.mm(a, b)
+
+
+def _addmm(bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor | _ConstMatrix) -> torch.Tensor:
+    if isinstance(b, _ConstMatrix):
+        return bias + b.apply(a)
     if a.shape[0] >= _MM_ADD_ROWS:
         return torch.mm(a, b).add_(bias)
     return torch.addmm(bias, a, b)
@@ -509,9 +548,9 @@ def _attitude_features(
     Returns ``rot (N, 9)`` (row-major ``R(q)``), ``qr (N, 16)`` (``q_j`` at ``4j + k``) and
     ``gp (N, 3)`` = ``(w_y w_z, w_z w_x, w_x w_y)``.
     """
-    qr = torch.mm(q, a.rep_j)
-    rot = torch.mm(qr * torch.mm(q, a.rep_k), a.t_rot)
-    gp = torch.mm(omega, a.g_a) * torch.mm(omega, a.g_b)
+    qr = _mm(q, a.rep_j)
+    rot = _mm(qr * _mm(q, a.rep_k), a.t_rot)
+    gp = _mm(omega, a.g_a) * _mm(omega, a.g_b)
     return rot, qr, gp
 
 
@@ -537,10 +576,10 @@ def _dynamics_core(
 
     # Translational: thrust + body drag on the air-relative velocity, then gravity.
     v_air = v if wind is None else v - wind
-    v_b = torch.mm(rot * torch.mm(v_air, d.bv), d.tv)  # R^T v_air
+    v_b = _mm(rot * _mm(v_air, d.bv), d.tv)  # R^T v_air
     neg_drag = torch.addcmul(d.neg_drag_lin, d.neg_drag_quad, torch.abs(v_b))
-    f_b = torch.addcmul(torch.mm(w2, d.thrust_matrix), neg_drag, v_b)
-    v_new = _addmm(v + d.g_dt, rot * torch.mm(f_b, d.bf), d.tf)  # v + g dt e_z + R f dt/m
+    f_b = torch.addcmul(_mm(w2, d.thrust_matrix), neg_drag, v_b)
+    v_new = _addmm(v + d.g_dt, rot * _mm(f_b, d.bf), d.tf)  # v + g dt e_z + R f dt/m
     p_new = torch.addcmul(p, v + v_new, d.half_dt)
 
     # Rotational: J omega' = tau - omega x J omega (explicit Euler).
@@ -548,12 +587,12 @@ def _dynamics_core(
 
     # Attitude: q (x) exp((omega + omega_new) dt / 4), renormalised.
     s = omega + omega_new
-    half = torch.sqrt(torch.mm(s * s, d.half_col))  # half the rotation angle, (N, 1)
+    half = torch.sqrt(_mm(s * s, d.half_col))  # half the rotation angle, (N, 1)
     # vector part = axis sin(half) = s sin(half) / half * dt / 4 (dt / 4 is in t_mul_u); where
     # half underflows, s is ~0 and so is the vector part, whatever the clamped quotient.
     u = s * (torch.sin(half) / torch.maximum(half, d.tiny))
-    q_new = _addmm(torch.cos(half) * q, qr * torch.mm(u, d.rep_u), d.t_mul_u)
-    q_new = q_new * torch.rsqrt(torch.mm(q_new * q_new, d.ones4))
+    q_new = _addmm(torch.cos(half) * q, qr * _mm(u, d.rep_u), d.t_mul_u)
+    q_new = q_new * torch.rsqrt(_mm(q_new * q_new, d.ones4))
     return p_new, v_new, q_new, omega_new, w_new
 
 
@@ -797,7 +836,7 @@ def _control_tables(params: QuadrotorParams, gains: ControllerGains, dt: float) 
 
 def _mix(wrench: torch.Tensor, a: _Tables) -> torch.Tensor:
     """:func:`mixer` on ``wrench = [T, tau] (N, 4)``."""
-    w2 = torch.mm(wrench, a.mix)
+    w2 = _mm(wrench, a.mix)
     over_under = _addmm(a.bias8, wrench, a.mix8).view(-1, 2, 4).amax(dim=2)
     w2 = _addmm(w2, torch.relu(over_under), a.shift)
     return torch.sqrt(torch.clamp(w2, a.w2_lo, a.w2_hi))
@@ -829,7 +868,7 @@ def _prepare_command(command: torch.Tensor, mode: ControlMode, c: _Tables) -> tu
     """What the controller needs from the command (held over an agent step), computed once."""
     if mode is ControlMode.VELOCITY:
         half = command[:, 3:] * 0.5
-        yaw_coeff = torch.mm(torch.cat((torch.cos(half), torch.sin(half)), dim=1), c.yc)
+        yaw_coeff = _mm(torch.cat((torch.cos(half), torch.sin(half)), dim=1), c.yc)
         return command[:, :3].contiguous(), yaw_coeff
     # RAW: collective (unclamped) and body-rate setpoints (clamped).
     return (torch.clamp(command, c.x_lo_raw, c.x_hi_raw),)
@@ -862,7 +901,7 @@ def _control_core(
         # "up" (-t_z) kept in range; horizontal part limited by the tilt limit (vertical first).
         uc = torch.clamp(u, c.u_lo, c.u_hi)
         inv_h = torch.rsqrt(_addmm(c.eps_h, uc * uc, c.sel_h))  # 1 / |t_xy|
-        ratio = torch.mm(uc, c.neg_tan_z) * inv_h  # allowed / requested horizontal thrust
+        ratio = _mm(uc, c.neg_tan_z) * inv_h  # allowed / requested horizontal thrust
         scale_raw = _addmm(c.e_z, ratio, c.e_xy)  # (ratio, ratio, 1)
         t = uc * torch.minimum(scale_raw, c.one3)
         # Anti-windup: an axis integrates only while its demand is not limited.
@@ -870,22 +909,22 @@ def _control_core(
         vel_int = torch.where(free, torch.addcmul(vel_int, err, c.dt3), vel_int)
         vel_int = torch.clamp(vel_int, c.vel_int_lo, c.vel_int_hi)
         # Collective: projection of t on the current thrust axis (-z_body), times the mass.
-        thrust4 = torch.mm(t * torch.mm(rot, c.sel_zb), c.thrust_row)  # (N, 4): (T, 0, 0, 0)
+        thrust4 = _mm(t * _mm(rot, c.sel_zb), c.thrust_row)  # (N, 4): (T, 0, 0, 0)
         # Desired attitude (heading, then tilt of body z onto b3 = -t / |t|) and the error
         # q_err = q* (x) q_des; rate setpoint = attitude_p * 2 sign(w_err) vec(q_err) / |q_err|,
         # with |q_des|^2 = 2 |t| (|t| - t_z) for the unnormalised q_des below.
-        t_norm = torch.sqrt(torch.mm(t * t, c.ones3))
+        t_norm = torch.sqrt(_mm(t * t, c.ones3))
         t4 = torch.cat((t_norm, t), dim=1)
-        q_des = torch.mm(torch.mm(t4, c.pp) * yaw_coeff, c.sr)  # q_des_k at 4j + k
+        q_des = _mm(_mm(t4, c.pp) * yaw_coeff, c.sr)  # q_des_k at 4j + k
         prod = qr * q_des
-        scale = torch.copysign(torch.rsqrt(torch.mm(t4, c.two_w) * t_norm), torch.mm(prod, c.t_w))
-        x = torch.addcmul(thrust4, torch.mm(prod, c.t_z), scale)
+        scale = torch.copysign(torch.rsqrt(_mm(t4, c.two_w) * t_norm), _mm(prod, c.t_w))
+        x = torch.addcmul(thrust4, _mm(prod, c.t_z), scale)
         x = torch.clamp(x, c.x_lo, c.x_hi)
     else:
         (x,) = prepared
     # Body-rate P(I) -> torque with gyroscopic feed-forward omega x J omega -> mixer.
     # x - (0, omega) = (T, rate error): the error first, then the gains (no cancellation).
-    err4 = x - torch.mm(omega, c.emb4)
+    err4 = x - _mm(omega, c.emb4)
     wrench = _addmm(err4 * c.g4, gp, c.gyro4)
     if c.has_rate_i:  # Python bool fixed at construction: no integrator work if unused
         rate_int = torch.clamp(_addmm(rate_int, err4, c.sel_rates_dt), c.rate_int_lo, c.rate_int_hi)
@@ -968,6 +1007,22 @@ def simulate(
     a = _airframe_tables(params).rows(n)
     c = _control_tables(params, gains, dt).rows(n)
     d = _dynamics_tables(params, dt).rows(n)
+    return _simulate_with_tables(state, ctrl_state, command, mode, substeps, wind, a, c, d)
+
+
+def _simulate_with_tables(
+    state: QuadrotorState,
+    ctrl_state: ControllerState,
+    command: torch.Tensor,
+    mode: ControlMode,
+    substeps: int,
+    wind: torch.Tensor | None,
+    a: _Tables,
+    c: _Tables,
+    d: _Tables,
+) -> tuple[QuadrotorState, ControllerState]:
+    """:func:`simulate`'s substep loop on given tables (``rows(n)`` eager, ``pointwise()``
+    compiled)."""
     prepared = _prepare_command(command, mode, c)
     p, v, q, omega, w = (
         state.position,
@@ -988,12 +1043,40 @@ def simulate(
 
 @functools.cache
 def compiled_simulate():
-    """:func:`simulate` compiled by ``torch.compile`` (inductor), for small batches.
+    """:func:`simulate` compiled by ``torch.compile`` (inductor), for small and medium batches.
 
-    Same arguments and results (to float rounding). At one env it runs the 8 substeps of an
-    agent step about 2x faster (one fused kernel per substep instead of ~100 small ops); at
-    thousands of envs the hand-fused eager code is as fast or faster. Each new batch size,
-    mode or parameter set compiles again (seconds; inductor needs a C++ compiler on the CPU).
-    Returned once per process (cached).
+    Same arguments and results (to float rounding). The compiled step multiplies by the constant
+    tables as broadcast products and unrolled sums (:class:`_ConstMatrix`) instead of BLAS calls,
+    so inductor fuses each substep into few kernels. Measured on this project's 2-core CPU,
+    one thread, one agent step (8 substeps): 0.23 ms at 1 env (eager 1.2 ms; the mm-based
+    step under torch.compile 0.37 ms), 1.0 ms at 256 envs (eager 1.6 ms), 13.7 ms at 4096 envs
+    (eager 8.8 ms: use eager there). Each new batch size, mode or parameter set compiles again
+    (about 30 s; inductor needs a C++ compiler on the CPU). Returned once per process (cached).
     """
-    return torch.compile(simulate, dynamic=False)
+    # The longest sum is over 16 products (the 4 x 4 quaternion terms); unroll them all.
+    core = torch.compile(
+        _simulate_with_tables, dynamic=False, options={"unroll_reductions_threshold": 16}
+    )
+
+    def run(
+        state: QuadrotorState,
+        ctrl_state: ControllerState,
+        command: torch.Tensor,
+        mode: ControlMode,
+        params: QuadrotorParams,
+        gains: ControllerGains,
+        physics_dt: float = 1.0 / 240.0,
+        substeps: int = 8,
+        wind: torch.Tensor | None = None,
+    ) -> tuple[QuadrotorState, ControllerState]:
+        if substeps <= 0:
+            return state, ctrl_state
+        dt = float(physics_dt)
+        # Tables are built (and read on the host) outside the compiled region; inside it they
+        # are constants.
+        a = _airframe_tables(params).pointwise()
+        c = _control_tables(params, gains, dt).pointwise()
+        d = _dynamics_tables(params, dt).pointwise()
+        return core(state, ctrl_state, command, mode, substeps, wind, a, c, d)
+
+    return run

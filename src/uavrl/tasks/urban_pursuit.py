@@ -162,8 +162,9 @@ class UrbanPursuitConfig:
     layout: CityLayout = field(default_factory=CityLayout)
     """Building geometry and placement."""
     compile_physics: bool = False
-    """Run the quadrotor and its controller with torch.compile (about 2x the steps/s at one
-    env; no gain at thousands). The first step compiles for a few seconds."""
+    """Run the quadrotor and its controller with torch.compile (faster up to a few hundred
+    envs, about 5x the physics at one env; slower at thousands). The first step compiles for
+    about 30 s."""
     compile_sensors: bool = False
     """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
     first step compiles for 5-20 s). Results are bit-identical."""
