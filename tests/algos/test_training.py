@@ -148,6 +148,9 @@ def test_invalid_configs_are_rejected():
         DDPGConfig(gamma=1.5)
     with pytest.raises(ValueError, match="batch_size"):
         DDPGConfig(batch_size=0)
+    for algo in ALGORITHMS:
+        with pytest.raises(ValueError, match=r"snapshot_every must be >= 0, got -1"):
+            ALGORITHMS[algo].config(snapshot_every=-1)
 
 
 class HalfRangeEnv(PointMassEnv):

@@ -113,15 +113,13 @@ class DDPGConfig:
                 "log_every",
             ),
             unit=("gamma", "tau"),
+            non_negative=(
+                "updates_per_step",
+                "learning_starts",
+                "checkpoint_every",
+                "snapshot_every",
+            ),
         )
-        if (
-            self.updates_per_step < 0
-            or self.learning_starts < 0
-            or min(self.checkpoint_every, self.snapshot_every) < 0
-        ):
-            raise ValueError(
-                "updates_per_step, learning_starts, checkpoint_every, snapshot_every must be >= 0"
-            )
 
     @classmethod
     def paper(cls) -> DDPGConfig:

@@ -112,9 +112,8 @@ class HPPOConfig:
                 "clip_coef", "max_grad_norm", "log_every", "hidden",
             ),
             unit=("gamma", "gae_lambda"),
+            non_negative=("checkpoint_every", "snapshot_every", "vf_coef", "ent_coef"),
         )  # fmt: skip
-        if min(self.checkpoint_every, self.vf_coef, self.ent_coef, self.snapshot_every) < 0:
-            raise ValueError("checkpoint_every, snapshot_every, vf_coef, ent_coef must be >= 0")
 
     @property
     def spec(self) -> HybridSpec:

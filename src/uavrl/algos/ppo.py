@@ -110,20 +110,8 @@ class PPOConfig:
                 "log_every",
             ),
             unit=("gamma", "gae_lambda"),
+            non_negative=("target_kl", "checkpoint_every", "vf_coef", "ent_coef", "snapshot_every"),
         )
-        if (
-            min(
-                self.target_kl,
-                self.checkpoint_every,
-                self.vf_coef,
-                self.ent_coef,
-                self.snapshot_every,
-            )
-            < 0
-        ):
-            raise ValueError(
-                "target_kl, checkpoint_every, snapshot_every, vf_coef, ent_coef must be >= 0"
-            )
 
 
 PRESETS: dict[str, Callable[[], PPOConfig]] = {"default": PPOConfig}

@@ -107,19 +107,13 @@ class SACConfig:
                 "log_every",
             ),
             unit=("gamma", "tau"),
+            non_negative=(
+                "updates_per_step",
+                "learning_starts",
+                "checkpoint_every",
+                "snapshot_every",
+            ),
         )
-        if (
-            min(
-                self.updates_per_step,
-                self.learning_starts,
-                self.checkpoint_every,
-                self.snapshot_every,
-            )
-            < 0
-        ):
-            raise ValueError(
-                "updates_per_step, learning_starts, checkpoint_every, snapshot_every must be >= 0"
-            )
 
 
 class Temperature(nn.Module):

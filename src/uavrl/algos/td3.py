@@ -108,19 +108,13 @@ class TD3Config:
                 "policy_delay",
             ),
             unit=("gamma", "tau"),
+            non_negative=(
+                "updates_per_step",
+                "learning_starts",
+                "checkpoint_every",
+                "snapshot_every",
+            ),
         )
-        if (
-            min(
-                self.updates_per_step,
-                self.learning_starts,
-                self.checkpoint_every,
-                self.snapshot_every,
-            )
-            < 0
-        ):
-            raise ValueError(
-                "updates_per_step, learning_starts, checkpoint_every, snapshot_every must be >= 0"
-            )
 
 
 @dataclass

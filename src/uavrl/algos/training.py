@@ -85,8 +85,19 @@ def make_generator(seed: int, device: torch.device) -> torch.Generator:
     return generator
 
 
-def check_config(config: Any, positive: tuple[str, ...] = (), unit: tuple[str, ...] = ()) -> None:
-    """Raise ``ValueError`` for fields that must be > 0 or in ``[0, 1]``."""
+def check_config(
+    config: Any,
+    positive: tuple[str, ...] = (),
+    unit: tuple[str, ...] = (),
+    non_negative: tuple[str, ...] = (),
+) -> None:
+    """Raise ``ValueError`` naming the first field that is not > 0 (``positive``), in
+    ``[0, 1]`` (``unit``) or >= 0 (``non_negative``)."""
+    for name in non_negative:
+        if not getattr(config, name) >= 0:
+            raise ValueError(
+                f"{type(config).__name__}.{name} must be >= 0, got {getattr(config, name)}"
+            )
     for name in positive:
         if not getattr(config, name) > 0:
             raise ValueError(
