@@ -298,7 +298,6 @@ class UrbanPursuitEnv(BatchedEnv):
         )
         self._max_thrust = float(self.params.max_total_thrust)
         self._yaw_north = torch.zeros(n, 1, device=dev)
-        self._term_constants = _TermConstants.of(cfg)
 
     # ------------------------------------------------------------------ reset
     def _apply_options(self, options: dict[str, Any]) -> None:
@@ -427,7 +426,7 @@ class UrbanPursuitEnv(BatchedEnv):
             self.ray_kind,
             self.ray_distance,
             self.prev_distance,
-            self._term_constants,
+            cfg,
         )
         self.prev_distance = distance
         elapsed = (self.episode_length + 1).float() * self.agent_dt
@@ -483,26 +482,6 @@ class UrbanPursuitEnv(BatchedEnv):
         }
 
 
-@dataclass(frozen=True)
-class _TermConstants:
-    """The scalars :func:`_step_terms` needs (plain floats: constants when compiled)."""
-
-    reach_radius: float
-    drone_radius: float
-    arena_half_size: float
-    ceiling: float
-    max_distance: float
-    ray_penalty_range: float
-    ray_penalty: float
-    ray_penalty_ground: bool
-    shaping_per_metre: float
-    safety_distance: float
-
-    @classmethod
-    def of(cls, cfg: UrbanPursuitConfig) -> _TermConstants:
-        return cls(**{f: getattr(cfg, f) for f in cls.__dataclass_fields__})
-
-
 def _building_contact(
     position: torch.Tensor,
     box_min: torch.Tensor,
@@ -522,7 +501,7 @@ def _step_terms(
     ray_kind: torch.Tensor,
     ray_distance: torch.Tensor,
     prev_distance: torch.Tensor,
-    k: _TermConstants,
+    cfg: UrbanPursuitConfig,
 ) -> tuple[torch.Tensor, ...]:
     """Per-row outcome of a step (reward and termination as in the module docstring).
 
@@ -531,28 +510,28 @@ def _step_terms(
     too_far, reward, cost)``, each ``(N,)``.
     """
     distance = (target_position - position).norm(dim=-1)
-    reached = distance < k.reach_radius
+    reached = distance < cfg.reach_radius
     altitude = -position[:, 2]
-    hit_ground = altitude < k.drone_radius
+    hit_ground = altitude < cfg.drone_radius
     collision = (hit_building | hit_ground) & ~reached
-    outside = (position[:, :2].abs() > k.arena_half_size).any(dim=-1) | (altitude > k.ceiling)
-    too_far = ((distance > k.max_distance) | outside) & ~reached & ~collision
+    outside = (position[:, :2].abs() > cfg.arena_half_size).any(dim=-1) | (altitude > cfg.ceiling)
+    too_far = ((distance > cfg.max_distance) | outside) & ~reached & ~collision
 
     building_ray = ray_kind == HitKind.BUILDING
     penalised = (
-        building_ray | (ray_kind == HitKind.GROUND) if k.ray_penalty_ground else building_ray
+        building_ray | (ray_kind == HitKind.GROUND) if cfg.ray_penalty_ground else building_ray
     )
-    near = penalised & (ray_distance < k.ray_penalty_range)
+    near = penalised & (ray_distance < cfg.ray_penalty_range)
     proximity = (near / ray_distance.clamp_min(0.25)).sum(dim=-1)
     reward = (
         -0.01
-        + k.shaping_per_metre * (prev_distance - distance)
-        - k.ray_penalty * proximity
+        + cfg.shaping_per_metre * (prev_distance - distance)
+        - cfg.ray_penalty * proximity
         + reached.float()
         - (collision | too_far).float()
     )
     nearest_building = torch.where(building_ray, ray_distance, math.inf).amin(dim=-1)
-    cost = (collision | (nearest_building < k.safety_distance)).float()
+    cost = (collision | (nearest_building < cfg.safety_distance)).float()
     return distance, reached, collision, too_far, reward, cost
 
 
