@@ -215,15 +215,15 @@ def test_resume_rejects_another_algorithm(tmp_path):
 
 
 def test_snapshots_are_kept_and_equal_a_run_stopped_there(tmp_path):
-    """snapshot_every keeps the weights of the first checkpoint at or after each multiple;
-    training with --steps <that step> reproduces a snapshot exactly."""
+    """snapshot_every keeps the weights at each multiple of it (here 4-env steps land on every
+    multiple); training with --steps <that step> reproduces a snapshot exactly."""
     config = dataclasses.replace(
         TINY_DDPG, steps=400, checkpoint_every=40, snapshot_every=100, log_every=40
     )
     ddpg.train(PointMassEnv(4), config, out_dir=tmp_path / "long", progress=False)
     snapshots = sorted(p.name for p in (tmp_path / "long" / "snapshots").iterdir())
-    # checkpoints every 40 of 4-env steps: 40, 80, 120 (first >= 100), ..., 200, ..., 320, 400
-    assert snapshots == [f"step_{s:09d}" for s in (120, 200, 320, 400)]
+    # on their own grid, not on the checkpoints' (40, 80, 120, ...)
+    assert snapshots == [f"step_{s:09d}" for s in (100, 200, 300, 400)]
     assert not (tmp_path / "long" / "snapshots" / "step_000000200" / "train_state.pt").exists()
 
     short = dataclasses.replace(config, steps=200, snapshot_every=0)
@@ -232,3 +232,11 @@ def test_snapshots_are_kept_and_equal_a_run_stopped_there(tmp_path):
     again = safetensors.torch.load_file(tmp_path / "short/checkpoint/model.safetensors")
     assert kept.keys() == again.keys()
     assert all(torch.equal(kept[k], again[k]) for k in kept)
+
+
+def test_snapshots_do_not_wait_for_checkpoints(tmp_path):
+    """With checkpoints only at the end (checkpoint_every=0) snapshots still land on their grid."""
+    config = dataclasses.replace(TINY_DDPG, steps=400, checkpoint_every=0, snapshot_every=100)
+    ddpg.train(PointMassEnv(4), config, out_dir=tmp_path, progress=False)
+    snapshots = sorted(p.name for p in (tmp_path / "snapshots").iterdir())
+    assert snapshots == [f"step_{s:09d}" for s in (100, 200, 300, 400)]

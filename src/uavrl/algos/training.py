@@ -207,12 +207,15 @@ class TrainingRun:
         self.bar.set_postfix(postfix, refresh=False)
 
     def checkpoint_due(self) -> bool:
+        """Whether the loop should call :meth:`save` now: a checkpoint or a snapshot is due
+        (a snapshot needs a save, whatever ``checkpoint_every`` is)."""
+        due = self.step >= self.next_snapshot
         if self.step >= self.next_checkpoint:
             self.next_checkpoint += self.checkpoint_every * math.ceil(
                 (self.step - self.next_checkpoint + 1) / self.checkpoint_every
             )
-            return self.checkpoint_path is not None
-        return False
+            due = True
+        return due and self.checkpoint_path is not None
 
     def save(self, modules: dict[str, nn.Module], train_state: dict[str, Any]) -> Path | None:
         """Write the checkpoint (no-op without ``out_dir``); when a snapshot is due, also a
@@ -231,8 +234,8 @@ class TrainingRun:
         }
         self.saved = save_checkpoint(self.checkpoint_path, train_state=train_state, **common)
         if self.step >= self.next_snapshot:
-            assert self.out_dir is not None
-            save_checkpoint(self.out_dir / SNAPSHOT_DIR / f"step_{self.step:09d}", **common)
+            snapshot = self.checkpoint_path.parent / SNAPSHOT_DIR / f"step_{self.step:09d}"
+            save_checkpoint(snapshot, **common)
             self.next_snapshot = (self.step // self.snapshot_every + 1) * self.snapshot_every
         return self.saved
 
