@@ -1002,12 +1002,23 @@ def simulate(
     """
     if substeps <= 0:
         return state, ctrl_state
-    dt = float(physics_dt)
-    n = state.position.shape[0]
-    a = _airframe_tables(params).rows(n)
-    c = _control_tables(params, gains, dt).rows(n)
-    d = _dynamics_tables(params, dt).rows(n)
-    return _simulate_with_tables(state, ctrl_state, command, mode, substeps, wind, a, c, d)
+    tables = _step_tables(params, gains, float(physics_dt), state.position.shape[0])
+    return _simulate_with_tables(state, ctrl_state, command, mode, substeps, wind, *tables)
+
+
+def _step_tables(
+    params: QuadrotorParams, gains: ControllerGains, dt: float, rows: int | None
+) -> tuple[_Tables, _Tables, _Tables]:
+    """Airframe, controller and dynamics tables: vectors expanded to ``rows`` rows (eager), or
+    with ``rows=None`` in the :meth:`_Tables.pointwise` form (compiled)."""
+    tables = (
+        _airframe_tables(params),
+        _control_tables(params, gains, dt),
+        _dynamics_tables(params, dt),
+    )
+    if rows is None:
+        return tuple(t.pointwise() for t in tables)  # type: ignore[return-value]
+    return tuple(t.rows(rows) for t in tables)  # type: ignore[return-value]
 
 
 def _simulate_with_tables(
@@ -1071,12 +1082,9 @@ def compiled_simulate():
     ) -> tuple[QuadrotorState, ControllerState]:
         if substeps <= 0:
             return state, ctrl_state
-        dt = float(physics_dt)
-        # Tables are built (and read on the host) outside the compiled region; inside it they
-        # are constants.
-        a = _airframe_tables(params).pointwise()
-        c = _control_tables(params, gains, dt).pointwise()
-        d = _dynamics_tables(params, dt).pointwise()
-        return core(state, ctrl_state, command, mode, substeps, wind, a, c, d)
+        # The cached table lookups stay outside the compiled region; inside it the tables are
+        # constant inputs.
+        tables = _step_tables(params, gains, float(physics_dt), None)
+        return core(state, ctrl_state, command, mode, substeps, wind, *tables)
 
     return run
