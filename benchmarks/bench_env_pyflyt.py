@@ -9,9 +9,10 @@ sub-envs), peak RSS (MiB) and the ratios uavrl / PyFlyt at 1 env and at "4096 en
   (the code behind ``uavrl bench env``), once with ``torch.set_num_threads(1)`` and once
   with 2 threads; the better of the two is used for the ratio and the table says which.
   Two more configurations are measured and given their own ratio rows: 1 env with
-  ``compile_physics=True`` (the quadrotor step under ``torch.compile``, which pays at small
-  batches) and 4096 envs with ``compile_sensors=True`` (the raycast under ``torch.compile``,
-  which pays at large ones); compilation happens in the untimed warm-up.
+  ``compile_physics=True`` (the quadrotor step under ``torch.compile``) and 4096 envs with
+  ``compile_physics=True`` and ``compile_sensors=True`` (the full-batch raycast under
+  ``torch.compile`` too, which pays at large batches only); compilation happens in the untimed
+  warm-up.
 - PyFlyt runs in its own virtual environment (``.venv-pyflyt``: PyFlyt pins numpy<2 and
   brings pybullet) as a subprocess executing ``PYFLYT_SNIPPET`` below; it writes its result
   as JSON to a file (pybullet prints to the C-level stdout on every connect, i.e. on every
@@ -285,9 +286,9 @@ def markdown(report: dict[str, Any]) -> str:
         f"| {n_many} envs (uavrl best, {u['many']['best_threads']} thread(s), vs PyFlyt "
         f"{pv['num_envs']}-env aggregate) | {r['many']:.0f}x | >= {TARGET_RATIO_MANY:g}x | "
         f"{'yes' if r['many'] >= TARGET_RATIO_MANY else 'no'} |",
-        f"| {n_many} envs, `compile_sensors=True` ({u['many_compiled']['best_threads']} "
-        f"thread(s)) vs PyFlyt {pv['num_envs']}-env aggregate | {r['many_compiled']:.0f}x | "
-        f">= {TARGET_RATIO_MANY:g}x | "
+        f"| {n_many} envs, `compile_physics=True, compile_sensors=True` "
+        f"({u['many_compiled']['best_threads']} thread(s)) vs PyFlyt {pv['num_envs']}-env "
+        f"aggregate | {r['many_compiled']:.0f}x | >= {TARGET_RATIO_MANY:g}x | "
         f"{'yes' if r['many_compiled'] >= TARGET_RATIO_MANY else 'no'} |",
         "",
         "Notes:",
@@ -363,8 +364,20 @@ def main(argv: list[str] | None = None) -> int:
         uavrl[key] = {"runs": runs, "best_threads": best["threads"], "best": best}
     runs = []
     for threads in (1, 2):
-        log(f"uavrl {UAVRL_ID}: {args.num_envs} envs, compile_sensors, {threads} thread(s) ...")
-        runs.append(run_uavrl(args.num_envs, threads, args.seconds, args.seed, True))
+        log(
+            f"uavrl {UAVRL_ID}: {args.num_envs} envs, compile_physics + compile_sensors, "
+            f"{threads} thread(s) ..."
+        )
+        runs.append(
+            run_uavrl(
+                args.num_envs,
+                threads,
+                args.seconds,
+                args.seed,
+                compile_sensors=True,
+                compile_physics=True,
+            )  # fmt: skip
+        )
     best = max(runs, key=lambda run: run["steps_per_second"])
     uavrl["many_compiled"] = {"runs": runs, "best_threads": best["threads"], "best": best}
     runs = []

@@ -410,9 +410,55 @@ def test_rotor_layout_with_com_outside_is_rejected(iris):
         iris.replace(rotor_positions=shifted)
 
 
+@pytest.mark.parametrize("mode", [ControlMode.VELOCITY, ControlMode.RAW])
+def test_column_form_matches_the_table_form(iris, mode):
+    """The per-component form that compiled_simulate compiles, run eagerly here, flies
+    simulate's trajectory to float rounding: 256 vehicles, random commands reaching the tilt,
+    thrust, rate and rotor-speed limits, rate integrator on, per-vehicle wind."""
+    from uavrl.physics.quadrotor import _column_constants, _simulate_columns
+
+    gains = ControllerGains(rate_i=(4.0, 4.0, 2.0))
+    gen = torch.Generator().manual_seed(11)
+    n = 256
+    wind = (torch.rand(n, 3, generator=gen) * 2 - 1) * torch.tensor([5.0, 5.0, 1.0])
+    constants = _column_constants(iris, gains, DT)
+    table_state, table_ctrl = hover_state(n, iris), ControllerState.zeros(n)
+    column_state, column_ctrl = table_state, table_ctrl
+    saturated = torch.zeros(n, dtype=torch.bool)
+    for _ in range(30):  # 1 s
+        u = torch.rand(n, 4, generator=gen) * 2 - 1
+        if mode is ControlMode.VELOCITY:  # up to 12 m/s north/east, 4 m/s down, any heading
+            command = u * torch.tensor([12.0, 12.0, 4.0, math.pi])
+        else:  # 0.5-1.5 x hover thrust, rates beyond the 3.5 / 1.5 rad/s setpoint limits
+            command = torch.cat([MASS * G * (1.0 + 0.5 * u[:, :1]), 5.0 * u[:, 1:]], dim=1)
+        table_state, table_ctrl = simulate(
+            table_state, table_ctrl, command, mode, iris, gains, wind=wind
+        )
+        column_state, column_ctrl = _simulate_columns(
+            column_state, column_ctrl, command, mode, 8, wind, constants
+        )
+        w = table_state.rotor_speed
+        saturated |= ((w >= iris.max_rotor_speed - 1.0) | (w <= iris.min_rotor_speed + 1.0)).any(-1)
+    assert float(saturated.float().mean()) > 0.05  # the limits were really exercised
+    for name in ("position", "velocity", "quaternion", "angular_velocity", "rotor_speed"):
+        scale = 1.0 if name != "rotor_speed" else 1000.0  # rad/s: ~1000 at hover
+        torch.testing.assert_close(
+            getattr(column_state, name), getattr(table_state, name), rtol=0, atol=1e-3 * scale
+        )
+    torch.testing.assert_close(
+        column_ctrl.rate_integral, table_ctrl.rate_integral, rtol=0, atol=1e-3
+    )
+    # Anti-windup switches integration on and off where a demand meets its limit, so a rounding
+    # difference there can add or skip one substep of integration: up to |error| dt, about
+    # 16 m/s / 240 Hz = 0.07 m. The states above stay close because the switch is that small.
+    torch.testing.assert_close(
+        column_ctrl.velocity_integral, table_ctrl.velocity_integral, rtol=0, atol=0.07
+    )
+
+
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
 def test_compiled_simulate_matches_eager_in_raw_mode_with_wind(iris, gains):
-    """compiled_simulate (pointwise tables under torch.compile) flies eager's trajectory to
+    """compiled_simulate (the column form under torch.compile) flies eager's trajectory to
     float rounding; RAW mode and wind here, VELOCITY mode in the urban-pursuit env test."""
     from uavrl.physics.quadrotor import compiled_simulate
 

@@ -41,7 +41,9 @@ small products as matmuls against constant tables; per-axis limits as one ``clam
 command-only work hoisted out of :func:`simulate`'s substep loop). The matmuls go to the
 BLAS, whose OpenMP threads spin-wait: on an oversubscribed CPU (more busy threads than cores)
 this can slow a step down many times. There, use ``torch.set_num_threads(1)`` for env
-stepping or set ``OMP_WAIT_POLICY=PASSIVE``.
+stepping or set ``OMP_WAIT_POLICY=PASSIVE``. :func:`compiled_simulate` compiles a second,
+per-component form of the same step ("column form" below), which inductor fuses into a few
+vectorised loops: faster than eager at every batch size.
 """
 
 from __future__ import annotations
@@ -393,52 +395,17 @@ class _Tables:
             self._by_rows[n] = out
         return out
 
-    def pointwise(self) -> _Tables:
-        """This table with every matrix as a :class:`_ConstMatrix` and the vectors left to
-        broadcast: the form :func:`compiled_simulate` traces (cached)."""
-        out = vars(self).get("_pointwise")
-        if out is None:
-            out = _Tables.__new__(_Tables)
-            for name, value in vars(self).items():
-                if isinstance(value, torch.Tensor) and value.dim() == 2:
-                    value = _ConstMatrix(value)
-                setattr(out, name, value)
-            out._by_rows = {}
-            self._pointwise = out
-        return out
-
 
 _MM_ADD_ROWS = 256
 """From this many rows on, ``mm(a, b) + bias`` instead of ``addmm(bias, a, b)`` (faster there
 on CPU; ``addmm`` has the lower launch cost for small batches)."""
 
 
-class _ConstMatrix:
-    """A constant ``(k, m)`` table multiplied as a broadcast product and a sum over ``k``.
-
-    For :func:`compiled_simulate`: under ``torch.compile`` a ``torch.mm`` is an external BLAS
-    call that splits the step into many kernels, while this form is pointwise once inductor
-    unrolls the short sum (``unroll_reductions_threshold``), so the controller, mixer and
-    physics of a substep fuse into few kernels.
-    """
-
-    def __init__(self, matrix: torch.Tensor) -> None:
-        self.matrix = matrix
-
-    def apply(self, x: torch.Tensor) -> torch.Tensor:
-        """``x @ matrix`` for ``x`` ``(N, k)`` -> ``(N, m)``."""
-        return (x.unsqueeze(-1) * self.matrix).sum(dim=-2)
-
-
-def _mm(a: torch.Tensor, b: torch.Tensor | _ConstMatrix) -> torch.Tensor:
-    if isinstance(b, _ConstMatrix):
-        return b.apply(a)
+def _mm(a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.mm(a, b)
 
 
-def _addmm(bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor | _ConstMatrix) -> torch.Tensor:
-    if isinstance(b, _ConstMatrix):
-        return bias + b.apply(a)
+def _addmm(bias: torch.Tensor, a: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     if a.shape[0] >= _MM_ADD_ROWS:
         return torch.mm(a, b).add_(bias)
     return torch.addmm(bias, a, b)
@@ -1002,38 +969,10 @@ def simulate(
     """
     if substeps <= 0:
         return state, ctrl_state
-    tables = _step_tables(params, gains, float(physics_dt), state.position.shape[0])
-    return _simulate_with_tables(state, ctrl_state, command, mode, substeps, wind, *tables)
-
-
-def _step_tables(
-    params: QuadrotorParams, gains: ControllerGains, dt: float, rows: int | None
-) -> tuple[_Tables, _Tables, _Tables]:
-    """Airframe, controller and dynamics tables: vectors expanded to ``rows`` rows (eager), or
-    with ``rows=None`` in the :meth:`_Tables.pointwise` form (compiled)."""
-    tables = (
-        _airframe_tables(params),
-        _control_tables(params, gains, dt),
-        _dynamics_tables(params, dt),
-    )
-    if rows is None:
-        return tuple(t.pointwise() for t in tables)  # type: ignore[return-value]
-    return tuple(t.rows(rows) for t in tables)  # type: ignore[return-value]
-
-
-def _simulate_with_tables(
-    state: QuadrotorState,
-    ctrl_state: ControllerState,
-    command: torch.Tensor,
-    mode: ControlMode,
-    substeps: int,
-    wind: torch.Tensor | None,
-    a: _Tables,
-    c: _Tables,
-    d: _Tables,
-) -> tuple[QuadrotorState, ControllerState]:
-    """:func:`simulate`'s substep loop on given tables (``rows(n)`` eager, ``pointwise()``
-    compiled)."""
+    n, dt = state.position.shape[0], float(physics_dt)
+    a = _airframe_tables(params).rows(n)
+    c = _control_tables(params, gains, dt).rows(n)
+    d = _dynamics_tables(params, dt).rows(n)
     prepared = _prepare_command(command, mode, c)
     p, v, q, omega, w = (
         state.position,
@@ -1052,22 +991,305 @@ def _simulate_with_tables(
     return QuadrotorState(p, v, q, omega, w), ControllerState(vel_int, rate_int)
 
 
+# ====================================================================== column form
+# The same controller and physics written out per component: every vector is a tuple of (N,)
+# tensors and every constant a Python float, so the whole agent step is elementwise arithmetic
+# along N. Eager, that is several times more kernels than the table form above (which is why
+# :func:`simulate` does not use it); under torch.compile it is the form inductor turns into
+# vectorised loops over N (the table form's (N, 3) and (N, 4) rows vectorise badly, and its
+# matmuls stay separate BLAS calls). Results equal :func:`simulate`'s to float rounding (the
+# sums are associated differently); tests compare the two.
+
+_Cols = tuple[torch.Tensor, ...]
+
+
+@dataclass(frozen=True)
+class _ColumnConstants:
+    """Python-float constants of one (airframe, gains, dt) for the column form (units SI)."""
+
+    dt: float
+    mass: float
+    gravity: float
+    w_lo: float
+    w_hi: float
+    a_up: float
+    a_down: float
+    drag_linear: tuple[float, ...]
+    drag_quadratic: tuple[float, ...]
+    thrust_per_w2: tuple[float, ...]
+    """(4,) body z force per squared rotor speed (``thrust_matrix[:, 2]``, negative)."""
+    omega_per_w2: tuple[tuple[float, ...], ...]
+    """(4, 3) body-rate change over ``dt`` per squared rotor speed (``torque_matrix dt / J``)."""
+    gyro_dt: tuple[float, ...]
+    """(3,) ``-(J_z - J_y) dt / J_x`` etc.: rate change per gyroscopic product over ``dt``."""
+    gyro: tuple[float, ...]
+    """(3,) ``(J_z - J_y, J_x - J_z, J_y - J_x)``."""
+    mixer: tuple[tuple[float, ...], ...]
+    """(4, 4) ``mixer_matrix``: ``w^2_i = sum_r wrench_r mixer[r][i]``."""
+    velocity_p: tuple[float, ...]
+    velocity_i: tuple[float, ...]
+    velocity_integral_max: tuple[float, ...]
+    specific_thrust_min: float
+    specific_thrust_max: float
+    tan_tilt: float
+    attitude_p: tuple[float, ...]
+    rate_p_torque: tuple[float, ...]
+    """(3,) ``J rate_p``: torque per body-rate error."""
+    rate_i_torque: tuple[float, ...]
+    has_rate_i: bool
+    rate_integral_max: tuple[float, ...]
+    max_rate: tuple[float, ...]
+    yaw_torque_limit: float
+
+
+@functools.lru_cache(maxsize=32)
+def _column_constants(
+    params: QuadrotorParams, gains: ControllerGains, dt: float
+) -> _ColumnConstants:
+    def floats(t: torch.Tensor) -> tuple[float, ...]:
+        return tuple(float(x) for x in t.double().flatten().tolist())
+
+    inertia = params.inertia.double()
+    gyro = _gyro_coefficients(params.inertia)
+    scale = dt / inertia
+    return _ColumnConstants(
+        dt=dt,
+        mass=params.mass,
+        gravity=params.gravity,
+        w_lo=params.min_rotor_speed,
+        w_hi=params.max_rotor_speed,
+        a_up=math.exp(-dt / params.motor_time_constant_up),
+        a_down=math.exp(-dt / params.motor_time_constant_down),
+        drag_linear=floats(params.drag_linear),
+        drag_quadratic=floats(params.drag_quadratic),
+        thrust_per_w2=floats(params.thrust_matrix[:, 2]),
+        omega_per_w2=tuple(floats(row) for row in params.torque_matrix.double() * scale),
+        gyro_dt=tuple(-g * s for g, s in zip(gyro, scale.tolist(), strict=True)),
+        gyro=tuple(gyro),
+        mixer=tuple(floats(row) for row in params.mixer_matrix),
+        velocity_p=floats(gains.velocity_p),
+        velocity_i=floats(gains.velocity_i),
+        velocity_integral_max=floats(gains._vel_int_max),
+        specific_thrust_min=gains.thrust_min_fraction * params.max_total_thrust / params.mass,
+        specific_thrust_max=gains.thrust_max_fraction * params.max_total_thrust / params.mass,
+        tan_tilt=math.tan(gains.max_tilt),
+        attitude_p=floats(gains.attitude_p),
+        rate_p_torque=floats(inertia * gains.rate_p.double()),
+        rate_i_torque=floats(inertia * gains.rate_i.double()),
+        has_rate_i=gains._has_rate_i,
+        rate_integral_max=floats(gains._rate_int_max),
+        max_rate=floats(gains.max_rate),
+        yaw_torque_limit=gains.yaw_torque_limit,
+    )
+
+
+def _rotation_columns(q: _Cols) -> tuple[_Cols, _Cols, _Cols]:
+    """Rows of ``R(q)`` (body FRD -> world NED) of a unit quaternion ``q = (w, x, y, z)``."""
+    w, x, y, z = q
+    return (
+        (w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
+        (2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)),
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z),
+    )
+
+
+def _weighted_sum(cols: _Cols, weights: tuple[float, ...]) -> torch.Tensor:
+    """``sum_i cols[i] * weights[i]`` over the nonzero weights (at least one)."""
+    terms = [c * wt for c, wt in zip(cols, weights, strict=True) if wt != 0.0]
+    total = terms[0]
+    for term in terms[1:]:
+        total = total + term
+    return total
+
+
+def _control_columns(
+    v: _Cols,
+    omega: _Cols,
+    q: _Cols,
+    rot: tuple[_Cols, _Cols, _Cols],
+    gp: _Cols,
+    vel_int: _Cols,
+    rate_int: _Cols,
+    prepared: tuple,
+    mode: ControlMode,
+    k: _ColumnConstants,
+) -> tuple[_Cols, _Cols, _Cols]:
+    """:func:`_control_core` per component -> ``(rotor_speed_command, vel_int, rate_int)``."""
+    if mode is ControlMode.VELOCITY:
+        cmd_v, cos_half_yaw, sin_half_yaw = prepared
+        err = tuple(cmd_v[i] - v[i] for i in range(3))
+        u = [err[i] * k.velocity_p[i] + vel_int[i] * k.velocity_i[i] for i in range(3)]
+        u[2] = u[2] - k.gravity  # specific thrust t = a - g e_z
+        uz = u[2].clamp(-k.specific_thrust_max, -k.specific_thrust_min)
+        ratio = (uz * -k.tan_tilt) * torch.rsqrt(u[0] * u[0] + u[1] * u[1] + 1e-12)
+        limit = ratio.clamp_max(1.0)
+        t = (u[0] * limit, u[1] * limit, uz)
+        free = (ratio >= 1.0, ratio >= 1.0, uz == u[2])
+        vel_int = tuple(
+            torch.where(free[i], vel_int[i] + err[i] * k.dt, vel_int[i]).clamp(
+                -k.velocity_integral_max[i], k.velocity_integral_max[i]
+            )
+            for i in range(3)
+        )
+        thrust = (t[0] * rot[0][2] + t[1] * rot[1][2] + t[2] * rot[2][2]) * -k.mass
+        collective = thrust.clamp(k.specific_thrust_min * k.mass, k.specific_thrust_max * k.mass)
+        t_norm = torch.sqrt(t[0] * t[0] + t[1] * t[1] + t[2] * t[2])
+        tilt = t_norm - t[2]
+        ch, sh = cos_half_yaw, sin_half_yaw
+        d = (tilt * ch, t[1] * ch - t[0] * sh, -(t[0] * ch) - t[1] * sh, tilt * sh)
+        qw, qx, qy, qz = q
+        err_w = qw * d[0] + qx * d[1] + qy * d[2] + qz * d[3]  # q* (x) q_des
+        err_v = (
+            qw * d[1] - qx * d[0] - qy * d[3] + qz * d[2],
+            qw * d[2] + qx * d[3] - qy * d[0] - qz * d[1],
+            qw * d[3] - qx * d[2] + qy * d[1] - qz * d[0],
+        )
+        scale = torch.copysign(torch.rsqrt(2.0 * tilt * t_norm), err_w)  # 1 / |q_des|
+        rates = tuple(
+            (err_v[i] * (2.0 * k.attitude_p[i]) * scale).clamp(-k.max_rate[i], k.max_rate[i])
+            for i in range(3)
+        )
+    else:
+        collective, *raw_rates = prepared
+        rates = tuple(raw_rates)
+    rate_err = tuple(rates[i] - omega[i] for i in range(3))
+    torque = [rate_err[i] * k.rate_p_torque[i] + gp[i] * k.gyro[i] for i in range(3)]
+    if k.has_rate_i:
+        rate_int = tuple(
+            (rate_int[i] + rate_err[i] * k.dt).clamp(
+                -k.rate_integral_max[i], k.rate_integral_max[i]
+            )
+            for i in range(3)
+        )
+        torque = [torque[i] + rate_int[i] * k.rate_i_torque[i] for i in range(3)]
+    torque[2] = torque[2].clamp(-k.yaw_torque_limit, k.yaw_torque_limit)
+    return _mix_columns((collective, *torque), k), vel_int, rate_int
+
+
+def _mix_columns(wrench: _Cols, k: _ColumnConstants) -> _Cols:
+    """:func:`_mix` per component: ``wrench = (T, tau_x, tau_y, tau_z)`` -> rotor speeds."""
+    w2 = [_weighted_sum(wrench, tuple(row[i] for row in k.mixer)) for i in range(4)]
+    lo, hi = k.w_lo**2, k.w_hi**2
+    col = k.mixer[0]  # w^2 per newton of collective
+    over = [(w2[i] - hi) / col[i] for i in range(4)]
+    under = [(lo - w2[i]) / col[i] for i in range(4)]
+    over_max = torch.maximum(torch.maximum(over[0], over[1]), torch.maximum(over[2], over[3]))
+    under_max = torch.maximum(torch.maximum(under[0], under[1]), torch.maximum(under[2], under[3]))
+    shift = torch.relu(under_max) - torch.relu(over_max)
+    return tuple(torch.sqrt((w2[i] + shift * col[i]).clamp(lo, hi)) for i in range(4))
+
+
+def _dynamics_columns(
+    p: _Cols,
+    v: _Cols,
+    q: _Cols,
+    omega: _Cols,
+    w: _Cols,
+    rot: tuple[_Cols, _Cols, _Cols],
+    gp: _Cols,
+    rotor_cmd: _Cols,
+    wind: _Cols | None,
+    k: _ColumnConstants,
+) -> tuple[_Cols, _Cols, _Cols, _Cols, _Cols]:
+    """:func:`_dynamics_core` per component -> ``(p, v, q, omega, w)`` after ``k.dt``."""
+    w_new = []
+    for i in range(4):
+        cmd = rotor_cmd[i].clamp(k.w_lo, k.w_hi)
+        dw = w[i] - cmd
+        w_new.append(cmd + dw * k.a_down + dw.clamp_max(0.0) * (k.a_up - k.a_down))
+    w2 = tuple(x * x for x in w_new)
+    v_air = v if wind is None else tuple(v[i] - wind[i] for i in range(3))
+    v_b = [v_air[0] * rot[0][j] + v_air[1] * rot[1][j] + v_air[2] * rot[2][j] for j in range(3)]
+    f = [-(k.drag_linear[j] + k.drag_quadratic[j] * v_b[j].abs()) * v_b[j] for j in range(3)]
+    f[2] = f[2] + _weighted_sum(w2, k.thrust_per_w2)
+    dt_m = k.dt / k.mass
+    v_new = [
+        v[i] + (rot[i][0] * f[0] + rot[i][1] * f[1] + rot[i][2] * f[2]) * dt_m for i in range(3)
+    ]
+    v_new[2] = v_new[2] + k.gravity * k.dt
+    p_new = tuple(p[i] + (v[i] + v_new[i]) * (0.5 * k.dt) for i in range(3))
+    omega_new = tuple(
+        omega[i] + gp[i] * k.gyro_dt[i] + _weighted_sum(w2, tuple(r[i] for r in k.omega_per_w2))
+        for i in range(3)
+    )
+    # q (x) exp((omega + omega_new) dt / 4): half angle |s| dt / 4, vector part s sin / |s|.
+    s = tuple(omega[i] + omega_new[i] for i in range(3))
+    half = torch.sqrt(s[0] * s[0] + s[1] * s[1] + s[2] * s[2]) * (0.25 * k.dt)
+    coeff = torch.sin(half) / half.clamp_min(1e-30) * (0.25 * k.dt)
+    ux, uy, uz = s[0] * coeff, s[1] * coeff, s[2] * coeff
+    qw, qx, qy, qz = q
+    ch = torch.cos(half)
+    nw = ch * qw - qx * ux - qy * uy - qz * uz
+    nx = ch * qx + qw * ux + qy * uz - qz * uy
+    ny = ch * qy + qw * uy - qx * uz + qz * ux
+    nz = ch * qz + qw * uz + qx * uy - qy * ux
+    inv_norm = torch.rsqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    q_new = (nw * inv_norm, nx * inv_norm, ny * inv_norm, nz * inv_norm)
+    return p_new, tuple(v_new), q_new, omega_new, tuple(w_new)
+
+
+def _simulate_columns(
+    state: QuadrotorState,
+    ctrl_state: ControllerState,
+    command: torch.Tensor,
+    mode: ControlMode,
+    substeps: int,
+    wind: torch.Tensor | None,
+    k: _ColumnConstants,
+) -> tuple[QuadrotorState, ControllerState]:
+    """:func:`simulate` in the column form (what :func:`compiled_simulate` compiles)."""
+    p, v, q, omega, w = (
+        tuple(t.unbind(-1))
+        for t in (
+            state.position,
+            state.velocity,
+            state.quaternion,
+            state.angular_velocity,
+            state.rotor_speed,
+        )
+    )
+    vel_int = tuple(ctrl_state.velocity_integral.unbind(-1))
+    rate_int = tuple(ctrl_state.rate_integral.unbind(-1))
+    if mode is ControlMode.VELOCITY:
+        half_yaw = command[:, 3] * 0.5
+        prepared: tuple = (
+            tuple(command[:, :3].unbind(-1)),
+            torch.cos(half_yaw),
+            torch.sin(half_yaw),
+        )
+    else:
+        prepared = (
+            command[:, 0],
+            *(command[:, 1 + i].clamp(-k.max_rate[i], k.max_rate[i]) for i in range(3)),
+        )
+    air = None if wind is None else tuple(wind.expand_as(state.position).unbind(-1))
+    for _ in range(substeps):
+        rot = _rotation_columns(q)
+        gp = (omega[1] * omega[2], omega[2] * omega[0], omega[0] * omega[1])
+        rotor_cmd, vel_int, rate_int = _control_columns(
+            v, omega, q, rot, gp, vel_int, rate_int, prepared, mode, k
+        )
+        p, v, q, omega, w = _dynamics_columns(p, v, q, omega, w, rot, gp, rotor_cmd, air, k)
+    rows = functools.partial(torch.stack, dim=-1)
+    return (
+        QuadrotorState(rows(p), rows(v), rows(q), rows(omega), rows(w)),
+        ControllerState(rows(vel_int), rows(rate_int)),
+    )
+
+
 @functools.cache
 def compiled_simulate():
-    """:func:`simulate` compiled by ``torch.compile`` (inductor), for small and medium batches.
+    """:func:`simulate` compiled by ``torch.compile`` (inductor), faster at every batch size.
 
-    Same arguments and results (to float rounding). The compiled step multiplies by the constant
-    tables as broadcast products and unrolled sums (:class:`_ConstMatrix`) instead of BLAS calls,
-    so inductor fuses each substep into few kernels. Measured on this project's 2-core CPU,
-    one thread, one agent step (8 substeps): 0.23 ms at 1 env (eager 1.2 ms; the mm-based
-    step under torch.compile 0.37 ms), 1.0 ms at 256 envs (eager 1.6 ms), 13.7 ms at 4096 envs
-    (eager 8.8 ms: use eager there). Each new batch size, mode or parameter set compiles again
-    (about 30 s; inductor needs a C++ compiler on the CPU). Returned once per process (cached).
+    Same arguments and results (to float rounding). What is compiled is the column form above
+    (each component an ``(N,)`` tensor, constants as Python floats), which inductor fuses into
+    vectorised loops over the envs. Measured on this project's 2-core CPU, one thread, one agent
+    step (8 substeps): 0.12 ms at 1 env (eager 1.2 ms), 0.30 ms at 256 envs (eager 1.6 ms),
+    3.0 ms at 4096 envs (eager 8.0 ms). Each new batch size, mode, wind presence or parameter
+    set compiles again (about 40 s; inductor needs a C++ compiler on the CPU). Returned once
+    per process (cached).
     """
-    # The longest sum is over 16 products (the 4 x 4 quaternion terms); unroll them all.
-    core = torch.compile(
-        _simulate_with_tables, dynamic=False, options={"unroll_reductions_threshold": 16}
-    )
+    core = torch.compile(_simulate_columns, dynamic=False)
 
     def run(
         state: QuadrotorState,
@@ -1082,9 +1304,9 @@ def compiled_simulate():
     ) -> tuple[QuadrotorState, ControllerState]:
         if substeps <= 0:
             return state, ctrl_state
-        # The cached table lookups stay outside the compiled region; inside it the tables are
-        # constant inputs.
-        tables = _step_tables(params, gains, float(physics_dt), None)
-        return core(state, ctrl_state, command, mode, substeps, wind, *tables)
+        # The cached constants are looked up outside the compiled region; inside it they are
+        # Python floats baked into the kernels.
+        k = _column_constants(params, gains, float(physics_dt))
+        return core(state, ctrl_state, command, mode, substeps, wind, k)
 
     return run
