@@ -36,6 +36,12 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
         (["eval", "urban-pursuit", "--policy", "shipped:nope"], "no shipped policy 'nope'"),
         (["eval", "urban-pursuit", "--policy", "/no/such/dir"], "neither a checkpoint"),
         (["bench", "env", "--task", "urban-pursuit", "--num-envs", "0"], "--num-envs"),
+        (
+            ["bench", "env", "--env-set", "compile_physic=true"],
+            "UrbanPursuitConfig has no field 'compile_physic'",
+        ),
+        (["bench", "env", "--env-set", "compile_physics=yes"], "bad value 'yes'"),
+        (["bench", "env", "--env-set", "density=150", "--num-envs", "2"], "density"),
     ],
 )
 def test_bad_arguments_exit_2_with_a_message(args, message, capsys):
@@ -76,6 +82,17 @@ def test_bench_env_json():
     payload = json.loads(proc.stdout)
     assert payload["task"] == "urban-pursuit" and payload["num_envs"] == 8
     assert payload["steps_per_second"] > 0 and payload["peak_rss_mb"] > 0
+
+
+def test_smoke_bench_env_with_a_task_option(capsys):
+    """--env-set sensing=false measures the linear env (that the values reach the env is shown
+    by the env's own density error in the bad-argument cases)."""
+    code = main(
+        ["bench", "env", "--task", "urban-pursuit", "--num-envs", "2", "--seconds", "0.2",
+         "--env-set", "sensing=false", "--json"]
+    )  # fmt: skip
+    assert code == 0
+    assert json.loads(capsys.readouterr().out)["num_envs"] == 2
 
 
 def test_help_config_lists_field_docstrings(capsys):

@@ -4,7 +4,7 @@
                               [--num-envs N] [--steps S] [--seed K] [--out DIR] [--set k=v ...]
     uavrl eval urban-pursuit --policy PATH|shipped:NAME|baseline [--densities 0,20,...]
                              [--rounds 10] [--trials 20] [--out DIR] [--json] [--hitl simulated]
-    uavrl bench env --task urban-pursuit --num-envs N [--seconds 5] [--json]
+    uavrl bench env --task urban-pursuit --num-envs N [--seconds 5] [--env-set K=V] [--json]
     uavrl trim --aircraft aerosonde --airspeed 25 [--json]
     uavrl play urban-pursuit --policy PATH|shipped:NAME|baseline|none [--density 80] [--port 8765]
     uavrl play attitude-tracking --policy pid|none|PATH [--change PRESET]
@@ -142,14 +142,18 @@ def config_help(algo: str) -> str:
 
 
 # ---------------------------------------------------------------------- commands
-def _env_overrides(items: list[str] | None, env_cls: type) -> dict[str, Any]:
-    """``--env-set NAME=VALUE`` -> task config overrides, parsed against the field's default."""
+def _env_overrides(items: list[str] | None, task: str) -> dict[str, Any]:
+    """``--env-set NAME=VALUE`` -> overrides of ``task``'s config, parsed against the field's
+    default."""
+    from uavrl.tasks.attitude_tracking import AttitudeTrackingConfig
     from uavrl.tasks.iot_collection import IoTCollectionConfig
     from uavrl.tasks.urban_pursuit import UrbanPursuitConfig
 
-    config = {"IoTCollectionEnv": IoTCollectionConfig, "UrbanPursuitEnv": UrbanPursuitConfig}[
-        env_cls.__name__
-    ]()
+    config = {
+        "attitude-tracking": AttitudeTrackingConfig,
+        "iot-collection": IoTCollectionConfig,
+        "urban-pursuit": UrbanPursuitConfig,
+    }[task]()
     out: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
@@ -218,7 +222,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             "num_devices": args.num_devices,
             "num_channels": args.num_channels,
         }
-        env_kwargs.update(_env_overrides(args.env_set, IoTCollectionEnv))
+        env_kwargs.update(_env_overrides(args.env_set, "iot-collection"))
         try:
             env = IoTCollectionEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
         except ValueError as exc:
@@ -232,7 +236,7 @@ def cmd_train(args: argparse.Namespace) -> int:
             "sensing": not args.no_sensing,
             "randomize_density": args.randomize_density,
         }
-        env_kwargs.update(_env_overrides(args.env_set, UrbanPursuitEnv))
+        env_kwargs.update(_env_overrides(args.env_set, "urban-pursuit"))
         try:
             env = UrbanPursuitEnv(num_envs=args.num_envs, device=args.device, **env_kwargs)
         except ValueError as exc:
@@ -384,7 +388,15 @@ def cmd_bench(args: argparse.Namespace) -> int:
         raise UsageError(f"unknown task {args.task!r}; known: {', '.join(TASKS)}")
     if args.num_envs < 1:
         raise UsageError(f"--num-envs must be >= 1, got {args.num_envs}")
-    result = measure_env_throughput(args.task, args.num_envs, args.seconds, args.device)
+    if args.seconds <= 0:
+        raise UsageError(f"--seconds must be > 0, got {args.seconds}")
+    overrides = _env_overrides(args.env_set, args.task)
+    try:
+        result = measure_env_throughput(
+            args.task, args.num_envs, args.seconds, args.device, **overrides
+        )
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
     if args.json:
         print(json.dumps(result.as_dict()))
     else:
@@ -676,6 +688,12 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--seconds", type=float, default=5.0)
     bench.add_argument("--json", action="store_true")
     bench.add_argument("--device", default="cpu")
+    bench.add_argument(
+        "--env-set",
+        action="append",
+        metavar="NAME=VALUE",
+        help="override a task config field, e.g. compile_physics=true",
+    )
     bench.set_defaults(func=cmd_bench)
 
     score = sub.add_parser("score", help="the 100-point attitude score of a controller")
