@@ -21,6 +21,7 @@ from uavrl.physics.rotations import (
     quat_rotate_inverse,
     quat_to_euler,
     quat_to_rotation_matrix,
+    quat_to_rotation_rows,
 )
 
 F64 = torch.float64
@@ -162,6 +163,25 @@ def test_rotate_matches_rotation_matrix_and_sandwich_product():
     eye = torch.eye(3, dtype=F64).expand(100, 3, 3)
     torch.testing.assert_close(rot @ rot.transpose(-1, -2), eye, atol=1e-12, rtol=0)
     torch.testing.assert_close(torch.linalg.det(rot), torch.ones(100, dtype=F64))
+
+
+def test_rotation_rows_equal_the_rotation_matrix():
+    """The per-component form (compiled physics) gives the same R as the table form."""
+    q = _random_quats(100, 7)
+    rot = quat_to_rotation_matrix(q)
+    rows = quat_to_rotation_rows(tuple(q.unbind(-1)))
+    torch.testing.assert_close(
+        torch.stack([torch.stack(row, dim=-1) for row in rows], dim=-2), rot, atol=1e-12, rtol=0
+    )
+
+
+def test_components_contiguous_keeps_values_and_stores_columns():
+    from uavrl.physics.batched_state import components_contiguous
+
+    t = torch.arange(12.0).reshape(4, 3)
+    out = components_contiguous(t)
+    assert torch.equal(out, t) and out.shape == (4, 3) and out.stride() == (1, 4)
+    assert components_contiguous(out).data_ptr() == out.data_ptr()  # already stored so
 
 
 def test_composition_matches_matrix_product():

@@ -49,3 +49,24 @@ class BatchedRows:
         """In place: ``self[idx] = other`` row-wise (``other`` has the selected number of rows)."""
         for f in dataclasses.fields(self):
             getattr(self, f.name)[idx] = getattr(other, f.name)
+
+
+def components_contiguous(t: torch.Tensor) -> torch.Tensor:
+    """The same ``(N, k)`` values stored component by component (a view of a ``(k, N)``
+    tensor; no copy if ``t`` is already stored so).
+
+    For compiled physics in the per-component form: inductor vectorises a loop over N only
+    where every load is contiguous along N, and from row-major ``(N, k)`` storage each
+    component is a stride-k load, so the compiled kernels fall back to scalar code (measured at
+    4096 envs: the quadrotor agent step 3.0 ms from row-major inputs, 0.8 ms from these).
+    """
+    return t.T.contiguous().T
+
+
+def stack_components(components: tuple[torch.Tensor, ...], like: torch.Tensor) -> torch.Tensor:
+    """``(N, k)`` from ``k`` components ``(N,)``, stored as ``like`` is: component by component
+    when ``like`` is (see :func:`components_contiguous`), so that a compiled step fed its own
+    outputs needs no copies; row-major otherwise."""
+    if like.dim() == 2 and like.shape[0] > 1 and like.stride(0) == 1:
+        return torch.stack(components, dim=0).T
+    return torch.stack(components, dim=-1)

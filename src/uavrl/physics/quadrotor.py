@@ -58,9 +58,9 @@ from typing import Any
 
 import torch
 
-from uavrl.physics.batched_state import BatchedRows
+from uavrl.physics.batched_state import BatchedRows, components_contiguous, stack_components
 from uavrl.physics.parameter_files import read_parameter_file
-from uavrl.physics.rotations import _MUL_TERMS, _ROT_TERMS
+from uavrl.physics.rotations import _MUL_TERMS, _ROT_TERMS, quat_to_rotation_rows
 
 __all__ = [
     "ControlMode",
@@ -1083,16 +1083,6 @@ def _column_constants(
     )
 
 
-def _rotation_columns(q: _Cols) -> tuple[_Cols, _Cols, _Cols]:
-    """Rows of ``R(q)`` (body FRD -> world NED) of a unit quaternion ``q = (w, x, y, z)``."""
-    w, x, y, z = q
-    return (
-        (w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
-        (2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)),
-        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z),
-    )
-
-
 def _weighted_sum(cols: _Cols, weights: tuple[float, ...]) -> torch.Tensor:
     """``sum_i cols[i] * weights[i]`` over the nonzero weights (at least one)."""
     terms = [c * wt for c, wt in zip(cols, weights, strict=True) if wt != 0.0]
@@ -1237,7 +1227,8 @@ def _simulate_columns(
     wind: torch.Tensor | None,
     k: _ColumnConstants,
 ) -> tuple[QuadrotorState, ControllerState]:
-    """:func:`simulate` in the column form (what :func:`compiled_simulate` compiles)."""
+    """:func:`simulate` in the column form (what :func:`compiled_simulate` compiles); the
+    results are stored as ``state.position`` is (:func:`stack_components`)."""
     p, v, q, omega, w = (
         tuple(t.unbind(-1))
         for t in (
@@ -1264,13 +1255,13 @@ def _simulate_columns(
         )
     air = None if wind is None else tuple(wind.expand_as(state.position).unbind(-1))
     for _ in range(substeps):
-        rot = _rotation_columns(q)
+        rot = quat_to_rotation_rows(q)
         gp = (omega[1] * omega[2], omega[2] * omega[0], omega[0] * omega[1])
         rotor_cmd, vel_int, rate_int = _control_columns(
             v, omega, q, rot, gp, vel_int, rate_int, prepared, mode, k
         )
         p, v, q, omega, w = _dynamics_columns(p, v, q, omega, w, rot, gp, rotor_cmd, air, k)
-    rows = functools.partial(torch.stack, dim=-1)
+    rows = functools.partial(stack_components, like=state.position)
     return (
         QuadrotorState(rows(p), rows(v), rows(q), rows(omega), rows(w)),
         ControllerState(rows(vel_int), rows(rate_int)),
@@ -1282,12 +1273,15 @@ def compiled_simulate():
     """:func:`simulate` compiled by ``torch.compile`` (inductor), faster at every batch size.
 
     Same arguments and results (to float rounding). What is compiled is the column form above
-    (each component an ``(N,)`` tensor, constants as Python floats), which inductor fuses into
-    vectorised loops over the envs. Measured on this project's 2-core CPU, one thread, one agent
-    step (8 substeps): 0.12 ms at 1 env (eager 1.2 ms), 0.30 ms at 256 envs (eager 1.6 ms),
-    3.0 ms at 4096 envs (eager 8.0 ms). Each new batch size, mode, wind presence or parameter
-    set compiles again (about 40 s; inductor needs a C++ compiler on the CPU). Returned once
-    per process (cached).
+    (each component an ``(N,)`` tensor, constants as Python floats), run on inputs stored
+    component by component (:func:`~uavrl.physics.batched_state.components_contiguous`), which
+    inductor fuses into vectorised loops over the envs; the returned tensors are stored that way
+    too (column-major ``(N, k)`` views: feeding them back costs no copy; ``.contiguous()``
+    gives row-major ones). Measured on this project's 2-core CPU,
+    one thread, one agent step (8 substeps): 0.14 ms at 1 env (eager 1.2 ms), 1.0 ms at 4096
+    envs (eager 8.0 ms). Each new batch size, mode, wind presence or parameter set compiles
+    again (about 40 s; inductor needs a C++ compiler on the CPU). Returned once per process
+    (cached).
     """
     core = torch.compile(_simulate_columns, dynamic=False)
 
@@ -1307,6 +1301,16 @@ def compiled_simulate():
         # The cached constants are looked up outside the compiled region; inside it they are
         # Python floats baked into the kernels.
         k = _column_constants(params, gains, float(physics_dt))
-        return core(state, ctrl_state, command, mode, substeps, wind, k)
+        if wind is not None and wind.dim() == 2:
+            wind = components_contiguous(wind)
+        return core(
+            state._map(components_contiguous),
+            ctrl_state._map(components_contiguous),
+            components_contiguous(command),
+            mode,
+            substeps,
+            wind,
+            k,
+        )
 
     return run

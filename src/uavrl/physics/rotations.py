@@ -32,6 +32,7 @@ __all__ = [
     "quat_rotate_inverse",
     "quat_to_euler",
     "quat_to_rotation_matrix",
+    "quat_to_rotation_rows",
     "matrix_rotate",
     "matrix_rotate_inverse",
     "norm",
@@ -160,6 +161,20 @@ def quat_to_rotation_matrix(q: torch.Tensor) -> torch.Tensor:
     Assumes ``|q| = 1`` (the homogeneous quadratic form is used).
     """
     return _bilinear("rot", q, q).unflatten(-1, (3, 3))
+
+
+def quat_to_rotation_rows(
+    q: tuple[torch.Tensor, ...],
+) -> tuple[tuple[torch.Tensor, torch.Tensor, torch.Tensor], ...]:
+    """The rows of ``R(q)`` from the components ``(w, x, y, z)`` of a unit quaternion, each a
+    tensor of any (equal) shape: ``rows[i][j] = R_ij``. The per-component ("column") form
+    used by compiled physics; same matrix as :func:`quat_to_rotation_matrix`."""
+    w, x, y, z = q
+    return (
+        (w * w + x * x - y * y - z * z, 2.0 * (x * y - w * z), 2.0 * (x * z + w * y)),
+        (2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)),
+        (2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z),
+    )
 
 
 def matrix_rotate(rot: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
