@@ -281,6 +281,46 @@ def test_rk4_converges_at_fourth_order(aero):
     assert e2 < e1 / 10  # ~16 for 4th order
 
 
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_column_form_matches_rk4_step(dtype):
+    """The per-component RK4 that compiled_rk4_step compiles, run eagerly, equals rk4_step to
+    rounding: 512 aircraft in random attitudes, sideslip and rates (stall included), random
+    surfaces and throttle, per-aircraft wind and density, 20 steps."""
+    from uavrl.physics.fixed_wing import _rk4_step_columns
+
+    params = load_fixed_wing_params("aerosonde")
+    gen = torch.Generator().manual_seed(3)
+    n = 512
+
+    def uniform(*shape, scale=1.0):
+        return ((torch.rand(*shape, generator=gen, dtype=F64) * 2 - 1) * scale).to(dtype)
+
+    velocity = torch.tensor([22.0, 0.0, 0.0], dtype=dtype) + uniform(n, 3, scale=8.0)
+    state = FixedWingState.from_euler(
+        uniform(n, 3, scale=100.0),
+        velocity,
+        uniform(n, scale=1.0),
+        uniform(n, scale=0.6),
+        uniform(n, scale=math.pi),
+        angular_velocity=uniform(n, 3, scale=1.0),
+        actuators=torch.cat([uniform(n, 3, scale=0.3), 0.5 + uniform(n, 1, scale=0.5)], dim=1),
+    )
+    wind = uniform(n, 3, scale=6.0)
+    rho = 1.0 + uniform(n, scale=0.2)
+    table, columns = state, state
+    for _ in range(20):
+        command = torch.cat([uniform(n, 3, scale=0.4), 0.5 + uniform(n, 1, scale=0.6)], dim=1)
+        table = rk4_step(table, command, params, 0.01, wind=wind, rho=rho)
+        columns = _rk4_step_columns(columns, command, params, 0.01, wind=wind, rho=rho)
+    alpha = air_data(table, wind)[1]
+    assert float(alpha.abs().max()) > params.stall_alpha0  # some aircraft are past the stall
+    tol = 1e-9 if dtype == torch.float64 else 2e-4
+    for name in ("position", "velocity", "quaternion", "angular_velocity", "actuators"):
+        torch.testing.assert_close(
+            getattr(columns, name), getattr(table, name), rtol=tol, atol=tol
+        )
+
+
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
 def test_compiled_rk4_step_matches_eager():
     """The torch.compile version (what the throughput benchmark uses) flies the same flight."""

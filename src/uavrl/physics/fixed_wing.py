@@ -66,9 +66,14 @@ from typing import Any
 
 import torch
 
-from uavrl.physics.batched_state import BatchedRows
+from uavrl.physics.batched_state import BatchedRows, components_contiguous, stack_components
 from uavrl.physics.parameter_files import read_parameter_file
-from uavrl.physics.rotations import quat_from_euler, quat_mul, quat_to_rotation_matrix
+from uavrl.physics.rotations import (
+    quat_from_euler,
+    quat_mul,
+    quat_to_rotation_matrix,
+    quat_to_rotation_rows,
+)
 
 __all__ = [
     "ACTUATORS",
@@ -426,7 +431,10 @@ def _relative_velocity(state, wind, rot):
 
 
 def _air_data(vr: torch.Tensor):
-    ur, vv, wr = vr.unbind(-1)
+    return _air_data_columns(*vr.unbind(-1))
+
+
+def _air_data_columns(ur: torch.Tensor, vv: torch.Tensor, wr: torch.Tensor):
     uw2 = ur * ur + wr * wr
     va = torch.sqrt(uw2 + vv * vv)
     alpha = torch.atan2(wr, ur)
@@ -502,15 +510,40 @@ def _forces_moments(
     wind,
     rho,
 ):
-    p = params
     vr = _relative_velocity(state, wind, rot)
-    va, alpha, beta = _air_data(vr)
+    force, moment = _forces_moments_columns(
+        vr.unbind(-1),
+        state.angular_velocity.unbind(-1),
+        actuators.unbind(-1),
+        rot[..., 2, :].unbind(-1),
+        params,
+        _rho_rows(rho, params, vr.dtype),
+    )
+    return torch.stack(force, dim=-1), torch.stack(moment, dim=-1)
+
+
+def _rho_rows(rho, params: FixedWingParams, dtype: torch.dtype):
+    """Density as a float or an ``(N,)`` tensor of ``dtype`` (``params.rho`` if None)."""
     if rho is None:
-        rho = p.rho
-    elif isinstance(rho, torch.Tensor):
-        rho = rho.to(va.dtype).reshape(-1)
-    de, da, dr, dt = actuators.unbind(-1)
-    pr, qr, rr = state.angular_velocity.unbind(-1)
+        return params.rho
+    if isinstance(rho, torch.Tensor):
+        return rho.to(dtype).reshape(-1)
+    return rho
+
+
+def _forces_moments_columns(vr, omega, actuators, down_body, params: FixedWingParams, rho):
+    """Force and moment per component (the model of the module docstring).
+
+    Args: ``vr = (u_r, v_r, w_r)`` air-relative velocity, body FRD, m/s; ``omega = (p, q, r)``
+    rad/s; ``actuators = (de, da, dr, throttle)``; ``down_body`` the third row of ``R``
+    (world down in body axes); each component ``(N,)``; ``rho`` float or ``(N,)`` kg/m^3.
+
+    Returns: ``(force, moment)``, each 3 components ``(N,)``, body FRD, N and N m.
+    """
+    p = params
+    va, alpha, beta = _air_data_columns(*vr)
+    de, da, dr, dt = actuators
+    pr, qr, rr = omega
     qbar_s = 0.5 * rho * p.wing_area * va * va  # qbar S, N
     # qbar S * (c / (2 Va)) = rho S c Va / 4: no division by Va.
     rate_c = 0.25 * rho * p.wing_area * p.chord * va * qr  # qbar S (q c / 2Va)
@@ -540,11 +573,9 @@ def _forces_moments(
         + p.C_n_r * rate_br
     )
     thrust, torque, _ = propeller(va, dt, p, rho)
-    mg = p.mass * p.gravity
-    gravity = rot[..., 2, :] * mg  # R^T (0, 0, mg): third row of R
-    force = torch.stack((fx + thrust, fy, fz), dim=-1) + gravity
-    moment = torch.stack((ell - torque, m, n), dim=-1)
-    return force, moment
+    mg = p.mass * p.gravity  # gravity R^T (0, 0, m g): the third row of R times m g
+    force = (fx + thrust + down_body[0] * mg, fy + down_body[1] * mg, fz + down_body[2] * mg)
+    return force, (ell - torque, m, n)
 
 
 def forces_and_moments(
@@ -573,7 +604,6 @@ def forces_and_moments(
 
 def _rigid_body_derivatives(state, rot, force, moment, params):
     p = params
-    g1, g2, g3, g4, g5, g6, g7, g8 = p.gammas
     v = state.velocity
     omega = state.angular_velocity
     pr, qr, rr = omega.unbind(-1)
@@ -582,11 +612,19 @@ def _rigid_body_derivatives(state, rot, force, moment, params):
     vel_dot = force / p.mass - torch.linalg.cross(omega, v)
     zero = torch.zeros_like(pr)
     quat_dot = 0.5 * quat_mul(state.quaternion, torch.stack((zero, pr, qr, rr), dim=-1))
+    omega_dot = torch.stack(_angular_acceleration((pr, qr, rr), (ell, m, n), p), dim=-1)
+    return pos_dot, vel_dot, quat_dot, omega_dot
+
+
+def _angular_acceleration(omega, moment, p: FixedWingParams):
+    """``J^{-1} (M - omega x J omega)`` per component (Gamma form of Beard & McLain)."""
+    g1, g2, g3, g4, g5, g6, g7, g8 = p.gammas
+    pr, qr, rr = omega
+    ell, m, n = moment
     p_dot = g1 * pr * qr - g2 * qr * rr + g3 * ell + g4 * n
     q_dot = g5 * pr * rr - g6 * (pr * pr - rr * rr) + m / p.Jy
     r_dot = g7 * pr * qr - g1 * qr * rr + g4 * ell + g8 * n
-    omega_dot = torch.stack((p_dot, q_dot, r_dot), dim=-1)
-    return pos_dot, vel_dot, quat_dot, omega_dot
+    return p_dot, q_dot, r_dot
 
 
 def derivatives(
@@ -698,13 +736,121 @@ def rk4_step(
     )
 
 
+def _derivatives_columns(v, q, omega, actuators, params: FixedWingParams, wind, rho):
+    """:func:`derivatives` per component: ``v (3), q (4), omega (3), actuators (4)`` tuples of
+    ``(N,)``; ``wind`` None or 3 world-NED components. Returns the derivatives of position,
+    velocity, quaternion and body rates, as tuples of components."""
+    rot = quat_to_rotation_rows(q)
+    if wind is None:
+        vr = v
+    else:  # v - R^T wind
+        vr = tuple(
+            v[i] - (rot[0][i] * wind[0] + rot[1][i] * wind[1] + rot[2][i] * wind[2])
+            for i in range(3)
+        )
+    force, moment = _forces_moments_columns(vr, omega, actuators, rot[2], params, rho)
+    pr, qr, rr = omega
+    pos_dot = tuple(rot[i][0] * v[0] + rot[i][1] * v[1] + rot[i][2] * v[2] for i in range(3))
+    omega_x_v = (qr * v[2] - rr * v[1], rr * v[0] - pr * v[2], pr * v[1] - qr * v[0])
+    vel_dot = tuple(force[i] / params.mass - omega_x_v[i] for i in range(3))
+    qw, qx, qy, qz = q  # q (x) (0, omega) / 2
+    quat_dot = (
+        0.5 * (-qx * pr - qy * qr - qz * rr),
+        0.5 * (qw * pr + qy * rr - qz * qr),
+        0.5 * (qw * qr - qx * rr + qz * pr),
+        0.5 * (qw * rr + qx * qr - qy * pr),
+    )
+    return pos_dot, vel_dot, quat_dot, _angular_acceleration(omega, moment, params)
+
+
+def _rk4_step_columns(
+    state: FixedWingState,
+    command: torch.Tensor,
+    params: FixedWingParams,
+    dt: float = 0.01,
+    wind: torch.Tensor | None = None,
+    rho: torch.Tensor | float | None = None,
+) -> FixedWingState:
+    """:func:`rk4_step` in the per-component form (what :func:`compiled_rk4_step` compiles).
+
+    Same scheme and arguments; equal to :func:`rk4_step` to float rounding; the results are
+    stored as ``state.position`` is (:func:`stack_components`). Eager, it is slower than
+    :func:`rk4_step` at small batches (more, smaller kernels)."""
+    act = actuator_step(state.actuators, command, params, dt)
+    act_cols = act.unbind(-1)
+    rho = _rho_rows(rho, params, state.velocity.dtype)
+    air = None
+    if wind is not None:
+        air = _as_rows(wind, state.velocity, 3).expand_as(state.velocity).unbind(-1)
+    y0 = tuple(
+        t.unbind(-1)
+        for t in (state.position, state.velocity, state.quaternion, state.angular_velocity)
+    )
+
+    def f(y):
+        return _derivatives_columns(y[1], y[2], y[3], act_cols, params, air, rho)
+
+    def shifted(k, h):
+        return tuple(
+            tuple(a + h * b for a, b in zip(ya, ka, strict=True))
+            for ya, ka in zip(y0, k, strict=True)
+        )
+
+    k1 = f(y0)
+    k2 = f(shifted(k1, 0.5 * dt))
+    k3 = f(shifted(k2, 0.5 * dt))
+    k4 = f(shifted(k3, dt))
+    position, velocity, quat, omega = (
+        tuple(
+            y + (a + 2.0 * b + 2.0 * c + d) * (dt / 6.0)
+            for y, a, b, c, d in zip(*parts, strict=True)
+        )
+        for parts in zip(y0, k1, k2, k3, k4, strict=True)
+    )
+    inv_norm = torch.rsqrt(sum(c * c for c in quat))
+    rows = functools.partial(stack_components, like=state.position)
+    return FixedWingState(
+        rows(position),
+        rows(velocity),
+        rows(tuple(c * inv_norm for c in quat)),
+        rows(omega),
+        rows(act_cols),
+    )
+
+
 @functools.cache
 def compiled_rk4_step():
-    """:func:`rk4_step` compiled by ``torch.compile`` (inductor; fused elementwise kernels).
+    """:func:`rk4_step` compiled by ``torch.compile`` (inductor; vectorised loops over N).
 
-    Same arguments and results as :func:`rk4_step` (to float rounding); about 2.3x its speed at
-    4096 aircraft on a CPU (``benchmarks/bench_fixed_wing.py``). The first call for a new
-    shape, dtype or airframe compiles (5-30 s; inductor needs a C++ compiler on the CPU).
-    Returned once per process (cached).
+    Same arguments and results as :func:`rk4_step` (to float rounding). What is compiled is
+    the per-component form (:func:`_rk4_step_columns`), from inputs stored component by
+    component (:func:`~uavrl.physics.batched_state.components_contiguous`), so that inductor
+    vectorises it over the aircraft; the returned tensors are stored that way too
+    (column-major ``(N, k)`` views: feeding them back costs no copy; ``.contiguous()`` gives
+    row-major ones). Measured at 4096 aircraft on this project's CPU, one
+    thread: about 11x :func:`rk4_step` (``benchmarks/bench_fixed_wing.py``). The first call
+    for a new shape, dtype or airframe compiles (5-30 s; inductor needs a C++ compiler on the
+    CPU). Returned once per process (cached).
     """
-    return torch.compile(rk4_step, dynamic=False)
+    core = torch.compile(_rk4_step_columns, dynamic=False)
+
+    def run(
+        state: FixedWingState,
+        command: torch.Tensor,
+        params: FixedWingParams,
+        dt: float = 0.01,
+        wind: torch.Tensor | None = None,
+        rho: torch.Tensor | float | None = None,
+    ) -> FixedWingState:
+        if isinstance(wind, torch.Tensor) and wind.dim() == 2:
+            wind = components_contiguous(wind)
+        return core(
+            state._map(components_contiguous),
+            components_contiguous(command),
+            params,
+            dt,
+            wind,
+            rho,
+        )
+
+    return run
