@@ -10,8 +10,8 @@ One run measures, side by side:
     1 aircraft and at ``--num-envs`` (4096) aircraft, each with ``torch.set_num_threads``
     1 and 2 (the better one is used). If ``uavrl.TASKS`` holds ``"attitude-tracking"`` at
     run time, the full task env is also measured with
-    ``uavrl.eval.throughput.measure_env_throughput`` (agent steps/s); otherwise it is
-    skipped with a note.
+    ``uavrl.eval.throughput.measure_env_throughput`` (agent steps/s; at ``--num-envs``
+    also with ``compile_physics=True``, one thread); otherwise it is skipped with a note.
 (b) JSBSim (its own venv ``.venv-jsbsim``, ``requirements-jsbsim.txt``): one
     ``FGFDMExec(None)`` (aircraft data from the package's own root dir) flying the c172p at
     120 Hz (``set_dt(1/120)``), trimmed in level flight (``do_trim(1)``) at 4000 ft and
@@ -397,14 +397,18 @@ def task_rates() -> dict[str, Any]:
     return {}
 
 
-def run_uavrl_task(num_envs: int, threads: int, seconds: float, seed: int) -> dict:
+def run_uavrl_task(
+    num_envs: int, threads: int, seconds: float, seed: int, compile_physics: bool = False
+) -> dict:
     import torch
 
     from uavrl.eval.throughput import measure_env_throughput
 
     torch.set_num_threads(threads)
-    result = measure_env_throughput(TASK, num_envs, seconds, "cpu", seed)
-    return {**result.as_dict(), "threads": threads}
+    result = measure_env_throughput(
+        TASK, num_envs, seconds, "cpu", seed, compile_physics=compile_physics
+    )
+    return {**result.as_dict(), "threads": threads, "compile_physics": compile_physics}
 
 
 def best_of(runs: list[dict], key: str) -> dict:
@@ -474,13 +478,15 @@ def markdown(report: dict[str, Any]) -> str:
     ]
     task = u["task"]
     if task["measured"]:
-        for key in ("1", "many"):
+        for key in ("1", "many", "many_compiled"):
             best = task[key]["best_threads"]
             for run in task[key]["runs"]:
-                mark = " **(best)**" if run["threads"] == best else ""
+                mark = " **(best)**" if run["threads"] == best and key != "many_compiled" else ""
+                how = "`measure_env_throughput` (random actions)"
+                if run.get("compile_physics"):
+                    how += ", `compile_physics=True`"
                 lines.append(
-                    f"| {TASK_ID} | `measure_env_throughput` (random actions) | "
-                    f"{run['num_envs']} | {run['threads']}{mark} | "
+                    f"| {TASK_ID} | {how} | {run['num_envs']} | {run['threads']}{mark} | "
                     f"{fmt_rate(run['steps_per_second'])} |"
                 )
     else:
@@ -627,6 +633,10 @@ def main(argv: list[str] | None = None) -> int:
                     log(f"uavrl {TASK_ID}: {n} env(s), {threads} thread(s), {args.seconds:g} s ...")
                     runs.append(run_uavrl_task(n, threads, args.seconds, args.seed))
                 measured[key] = best_of(runs, "steps_per_second")
+            # compiled: 1 thread only (2 threads were slower in every other measurement here)
+            log(f"uavrl {TASK_ID}: {args.num_envs} envs, compile_physics, 1 thread ...")
+            run = run_uavrl_task(args.num_envs, 1, args.seconds, args.seed, compile_physics=True)
+            measured["many_compiled"] = best_of([run], "steps_per_second")
             task = measured
         except Exception as exc:  # noqa: BLE001 - a task under construction: report, go on
             task = {"measured": False, "note": f"listed in TASKS but failed: {exc!r}"}

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import shutil
 
 import gymnasium as gym
 import numpy as np
@@ -69,6 +70,27 @@ def test_same_seed_same_trajectory_bit_for_bit():
         ob, rb, tb, _, ib = b.step(act)
         assert torch.equal(oa, ob) and torch.equal(ra, rb) and torch.equal(ta, tb)
         assert torch.equal(ia["cost"], ib["cost"])
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_physics_flies_the_same_trajectory():
+    """compile_physics=True (compiled_rk4_step on the full batch) matches eager to rounding,
+    in moderate turbulence (wind changes every step)."""
+    kwargs = {"change": "wind_moderate"}
+    plain = AttitudeTrackingEnv(3, **kwargs)
+    fast = AttitudeTrackingEnv(3, compile_physics=True, **kwargs)
+    plain.reset(seed=5)
+    fast.reset(seed=5)
+    gen = torch.Generator().manual_seed(1)
+    for _ in range(50):  # 1 s
+        act = (plain.trim_action + 0.1 * torch.randn(3, 4, generator=gen)).clamp(-1, 1)
+        plain.step(act)
+        fast.step(act)
+    assert float(plain.wind.norm(dim=-1).min()) > 1.0  # the wind really blew
+    for name in ("position", "velocity", "quaternion", "angular_velocity", "actuators"):
+        torch.testing.assert_close(
+            getattr(fast.fw, name), getattr(plain.fw, name), rtol=1e-4, atol=1e-4
+        )
 
 
 def test_trimmed_start_holds_attitude_with_the_trim_action():

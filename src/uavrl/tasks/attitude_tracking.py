@@ -120,6 +120,7 @@ from uavrl.physics.fixed_wing import (
     FixedWingParams,
     FixedWingState,
     air_data,
+    compiled_rk4_step,
     forces_and_moments,
     load_fixed_wing_params,
     rk4_step,
@@ -286,6 +287,11 @@ class AttitudeTrackingConfig:
     """The airspeed error is divided by this in the observation (m/s)."""
     altitude_scale: float = 50.0
     """The altitude deviation is divided by this in the observation (m)."""
+    compile_physics: bool = False
+    """Integrate the aircraft with torch.compile (``compiled_rk4_step``) where one airframe
+    flies the whole batch (a change preset that varies the airframe per row stays eager):
+    several times faster at thousands of envs. The first step compiles for 5-30 s. Results
+    equal eager's to float rounding."""
 
     def validate(self) -> AttitudeTrackingConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
@@ -648,12 +654,17 @@ class AttitudeTrackingEnv(BatchedEnv):
         self._update_wind()
         for g, idx in self._groups:
             params = self.group_params[g]
+            step = rk4_step
             if idx is None:
                 st, cmd, wind = self.fw, command, self.wind
+                # Only the full batch is compiled: its shape never changes (a subset of rows
+                # would compile again for every new size).
+                if self.config.compile_physics:
+                    step = compiled_rk4_step()
             else:
                 st, cmd, wind = self.fw.index(idx), command[idx], self.wind[idx]
             for _ in range(self.substeps):
-                st = rk4_step(st, cmd, params, self.physics_dt, wind)
+                st = step(st, cmd, params, self.physics_dt, wind)
             if idx is None:
                 self.fw = st
             else:
