@@ -21,6 +21,14 @@ from uavrl.viewer.session import blend, human_vector
 
 ENV = UrbanPursuitConfig()
 QUIET = OperatorConfig(miss_probability=0.0, wrong_probability=0.0)
+# The earlier default: escape rule on (4 m or 1 s ahead), brake rule off.
+ESCAPE = OperatorConfig(
+    miss_probability=0.0,
+    wrong_probability=0.0,
+    collision_distance=4.0,
+    time_to_contact_s=1.0,
+    brake_rule=False,
+)
 
 
 class Constant:
@@ -84,25 +92,57 @@ def test_key_names_round_trip_through_the_viewers_key_map():
     assert sorted(held_keys([1, -1, -1])) == ["forward", "left", "up"]
 
 
-def test_presses_away_from_a_wall_ahead_exactly_after_the_delay():
-    # Flying north at 2 m/s, target 30 m north-east, a wall 2 m north: away = south, the
-    # target's side = east.
+def test_escape_rule_presses_away_and_sideways_exactly_after_the_delay():
+    # The escape rule (off by default). Flying north at 2 m/s, target 30 m north-east, a wall
+    # 2 m north: away = south, the target's side = east.
     agent = Constant([0.25, 0.0, 0.0])
-    policy = with_simulated_operator(agent, ENV, QUIET)
+    policy = with_simulated_operator(agent, ENV, ESCAPE)
     obs = observation([30.0, 5.0, 0.0], [2.0, 0.0, 0.0], wall_north_m=2.0)
     state = policy.initial_state(1)
     actions = []
-    for _ in range(QUIET.delay_steps + 3):
+    for _ in range(ESCAPE.delay_steps + 3):
         action, state = policy.act(obs, state)
         actions.append(action[0])
-    for a in actions[: QUIET.delay_steps]:
+    for a in actions[: ESCAPE.delay_steps]:
         assert torch.equal(a, agent.action)  # nothing seen yet: the agent alone
-    pressed = actions[QUIET.delay_steps]
+    pressed = actions[ESCAPE.delay_steps]
     # back + right: clip(0.25 - 1.25, 0 + 1.25) = (-1, 1)
     assert torch.allclose(pressed, torch.tensor([-1.0, 1.0, 0.0]))
     assert held_keys(state.operator.keys[0]) == ["back", "right"]
     assert int(state.operator.interventions[0]) == 1
     assert int(state.operator.intervention_steps[0]) == 3
+
+
+def _brake_run(speeds_north, wall_north_m):
+    """Default operator, no noise, agent commanding full speed north; the drone flies north at
+    ``speeds_north[t]`` m/s at step t with a wall ``wall_north_m`` ahead. Returns the keys."""
+    agent = Constant([1.0, 0.0, 0.0])
+    policy = with_simulated_operator(agent, ENV, QUIET)
+    state = policy.initial_state(1)
+    keys = []
+    for speed in speeds_north:
+        obs = observation([40.0, 0.0, 0.0], [speed, 0.0, 0.0], wall_north_m=wall_north_m)
+        _, state = policy.act(obs, state)
+        keys.append(held_keys(state.operator.keys[0]))
+    return keys
+
+
+def test_brake_rule_brakes_for_a_wall_within_the_stopping_distance():
+    # 6 m/s toward the wall: stopping distance 36 / (2 x 6.7) + 6 x 1.0 + 1 = 9.69 m.
+    d = QUIET.delay_steps
+    steady = [6.0] * (d + 3)
+    keys = _brake_run(steady, wall_north_m=9.3)
+    # Nothing perceived in the first d steps; "not slowing" needs a second perceived step.
+    assert keys[: d + 1] == [[]] * (d + 1)
+    assert keys[d + 1 :] == [["back"]] * 2  # away from the wall, held
+    assert _brake_run(steady, wall_north_m=10.1) == [[]] * (d + 3)  # beyond it: nothing
+
+
+def test_brake_rule_leaves_a_drone_that_is_already_slowing_alone():
+    # The same wall at 9.3 m, but the closing speed falls by 0.2 m/s per step (6 m/s^2).
+    d = QUIET.delay_steps
+    slowing = [6.0 - 0.2 * t for t in range(d + 3)]
+    assert _brake_run(slowing, wall_north_m=9.3) == [[]] * (d + 3)
 
 
 def test_presses_nothing_when_on_course_in_open_space():
@@ -163,7 +203,7 @@ def test_operator_rescues_a_poor_agent_at_full_density():
     (alone,) = evaluate_density_sweep(agent, {}, config, progress=False)
     (helped,) = evaluate_density_sweep_with_operator(agent, {}, config, progress=False)
     # Measured on these evaluation scenes (density 100 seeded by its value): 1/20 alone (95 %
-    # collisions), 5/20 with the operator (55 % collisions), which intervened 1.55 times per
+    # collisions), 6/20 with the operator (40 % collisions), which intervened 1.8 times per
     # episode; the gap must stay clear.
     assert sum(alone.successes_per_round) <= 1
     assert sum(helped.successes_per_round) >= max(4, sum(alone.successes_per_round) + 3)

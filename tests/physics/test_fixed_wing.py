@@ -316,9 +316,7 @@ def test_column_form_matches_rk4_step(dtype):
     assert float(alpha.abs().max()) > params.stall_alpha0  # some aircraft are past the stall
     tol = 1e-9 if dtype == torch.float64 else 2e-4
     for name in ("position", "velocity", "quaternion", "angular_velocity", "actuators"):
-        torch.testing.assert_close(
-            getattr(columns, name), getattr(table, name), rtol=tol, atol=tol
-        )
+        torch.testing.assert_close(getattr(columns, name), getattr(table, name), rtol=tol, atol=tol)
 
 
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")

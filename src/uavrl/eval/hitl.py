@@ -6,30 +6,43 @@ at high obstacle density. This module replaces the person by a documented, seede
 effect can be measured with the density protocol (:mod:`uavrl.eval.urban_pursuit`).
 
 What the model reacts to (what a person watching the view would react to), from the task's
-observation (it needs ``sensing=True``: the rays stand in for what the person sees)
+observation (it needs ``sensing=True``: the rays stand in for what the person sees). "Ahead"
+is among the horizontal rays within ``cone_deg`` of the direction of travel (the horizontal
+velocity; toward the target while the drone is slower than ``min_speed``).
 
-1. **Imminent collision.** Among the horizontal rays within ``cone_deg`` of the direction of
-   travel (the horizontal velocity; toward the target while the drone is slower than
-   ``min_speed``), the nearest hit closer than ``max(collision_distance, speed x
-   time_to_contact_s)`` is a wall ahead. The
-   operator presses away from it and sideways toward the target's side of it
-   (``away_weight * -u + side_weight * t``, ``u`` the ray, ``t`` perpendicular to it on the
-   target's side), rounded to the nearest of the 8 W/A/S/D combinations. If the down ray is
-   shorter than ``ground_distance`` while descending, it also presses climb. When no collision
-   is imminent but a building ray within ``cone_deg`` of the target bearing is closer than
-   ``blocked_distance``, the way is blocked: it presses sideways (perpendicular to that ray,
-   on the side it is already moving) to slide around the building.
-2. **Wrong heading.** When the horizontal velocity points more than ``bearing_deg`` away from
+1. **Closing on a wall without slowing** (``brake_rule``, on by default). The nearest building
+   ray ahead, ``u``, is closer than the distance the drone needs to stop from its closing
+   speed ``v`` (velocity along ``u``, above ``brake_min_speed``) with a margin,
+   ``v^2 / (2 brake_deceleration) + v brake_margin_s + brake_buffer`` (6.7 m/s^2, 1 s, 1 m:
+   9.7 m at 6 m/s), and ``v`` has not dropped since the step before: the operator presses
+   away from the wall (``-u``, the nearest of the 8 W/A/S/D combinations) until the drone
+   slows or the wall is far enough. A person watching the drone race toward a building
+   brakes for it; one that is already braking is left alone.
+2. **Escape** (off by default). The nearest building ray ahead closer than
+   ``max(collision_distance, speed x time_to_contact_s)``: the operator presses away from it
+   and sideways toward the target's side of it (``away_weight * -u + side_weight * t``, ``t``
+   perpendicular to ``u`` on the target's side), rounded to the nearest 8-way combination.
+3. **Blocked way.** When neither fires but a building ray within ``cone_deg`` of the target
+   bearing is closer than ``blocked_distance``, it presses sideways (perpendicular to that
+   ray, on the side it is already moving) to slide around the building.
+4. **Ground.** If the down ray is shorter than ``ground_distance`` while descending, it also
+   presses climb.
+5. **Wrong heading.** When the horizontal velocity points more than ``bearing_deg`` away from
    the target (or the drone is stalled), farther than ``bearing_min_distance`` from it, for
-   ``bearing_patience`` consecutive steps, it presses the keys toward the target.
+   ``bearing_patience`` consecutive steps, and no rule above fires, it presses the keys toward
+   the target.
 
-Otherwise it releases the keys. Keys are discrete, exactly as in the viewer: ``h`` in
-{-1, 0, 1} per NED axis (W/S north/south, A/D west/east, arrows climb/descend;
-:func:`held_keys` names them). The person is slow and imperfect:
+Otherwise it releases the keys. The defaults were chosen on validation scenes from training
+seeds (``docs/viewer.md``, ``benchmarks/operator_grid.py``), never on the protocol's evaluation
+scenes.
 
-* **Reaction delay**: it acts on the observation it saw ``delay_steps`` agent steps ago (a ring
-  buffer of observations in the policy state); during the first ``delay_steps`` steps of an
-  episode it has seen nothing yet and presses nothing.
+Keys are discrete, exactly as in the viewer: ``h`` in {-1, 0, 1} per NED axis (W/S
+north/south, A/D west/east, arrows climb/descend; :func:`held_keys` names them). The person is
+slow and imperfect:
+
+* **Reaction delay**: it acts on the observation it saw ``delay_steps`` agent steps ago and the
+  one before it (a ring buffer of observations in the policy state); during the first
+  ``delay_steps`` steps of an episode it has seen nothing yet and presses nothing.
 * **Key-hold minimum**: a pressed key combination is held at least ``min_hold_steps`` steps.
 * **Noise**: each step, with probability ``miss_probability`` the intended change of keys is
   missed (the keys stay as they were this step), and with probability ``wrong_probability`` an
@@ -70,6 +83,7 @@ _AXIS_KEYS = {
 }
 _OPERATOR_LEAVES = 7  # tensors of the operator's part of a HitlState (see OperatorState)
 _SECTOR = math.sin(math.radians(22.5))  # component threshold of the nearest of 8 directions
+_SLOWING_TOLERANCE = 0.05  # m/s per agent step: a closing speed that drops less is "not slowing"
 
 
 @dataclass(frozen=True)
@@ -81,11 +95,13 @@ class OperatorConfig:
     (9 steps = 0.3 s at 30 Hz)."""
     min_hold_steps: int = 6
     """A pressed key combination is held at least this many agent steps (0.2 s at 30 Hz)."""
-    collision_distance: float = 4.0
-    """A building ray ahead closer than this (m) is an imminent collision..."""
-    time_to_contact_s: float = 1.0
+    collision_distance: float = 0.0
+    """Escape rule: a building ray ahead closer than this (m) is an imminent collision...
+    (0 with ``time_to_contact_s`` 0, the default, turns the rule off: the brake rule does
+    better on validation scenes; 4.0 and 1.0 were the earlier defaults)"""
+    time_to_contact_s: float = 0.0
     """...or closer than the distance covered in this time at the current horizontal speed
-    (s): at 8 m/s a person reacts to a wall 8 m ahead, not 4 m."""
+    (s): with 1 s, at 8 m/s a person reacts to a wall 8 m ahead, not 4 m."""
     cone_deg: float = 45.0
     """Horizontal rays within this angle of the direction of travel count as ahead (deg)."""
     min_speed: float = 0.5
@@ -101,6 +117,18 @@ class OperatorConfig:
     around it (when no collision is imminent)."""
     ground_distance: float = 0.7
     """Press climb when the down ray is shorter than this (m) while descending."""
+    brake_rule: bool = True
+    """Closing-without-slowing rule on (see the module docstring)."""
+    brake_deceleration: float = 6.7
+    """Deceleration the person expects of the drone (m/s^2; the Iris' tilt-limited 6.7)..."""
+    brake_margin_s: float = 1.0
+    """...plus this margin (s) at the closing speed, plus ``brake_buffer``, is the distance
+    within which a wall that the drone closes on without slowing makes the person press away
+    from it: ``v^2 / (2 brake_deceleration) + v brake_margin_s + brake_buffer``."""
+    brake_buffer: float = 1.0
+    """m, see ``brake_margin_s``."""
+    brake_min_speed: float = 0.5
+    """The brake rule ignores closing speeds below this (m/s)."""
     bearing_deg: float = 60.0
     """Heading rule: velocity more than this angle away from the target bearing (deg)..."""
     bearing_patience: int = 15
@@ -125,11 +153,22 @@ class OperatorConfig:
         for name in (
             "collision_distance", "time_to_contact_s", "blocked_distance",
             "min_speed", "away_weight", "side_weight", "ground_distance",
-            "bearing_min_distance", "authority",
+            "bearing_min_distance", "authority", "brake_margin_s", "brake_buffer",
+            "brake_min_speed",
         ):  # fmt: skip
             value = getattr(self, name)
             if not (isinstance(value, int | float) and value >= 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
+        if not (
+            isinstance(self.brake_deceleration, int | float)
+            and self.brake_deceleration > 0
+            and math.isfinite(self.brake_deceleration)
+        ):
+            raise ValueError(
+                f"brake_deceleration must be a finite number > 0, got {self.brake_deceleration!r}"
+            )
+        if not isinstance(self.brake_rule, bool):
+            raise ValueError(f"brake_rule must be a bool, got {self.brake_rule!r}")
         for name in ("cone_deg", "bearing_deg"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and 0 <= value <= 180):
@@ -147,8 +186,9 @@ class OperatorConfig:
 class OperatorState:
     """The operator's per-row state; every tensor has the env axis first.
 
-    ``history`` ``(N, delay_steps + 1, obs_dim)`` ring buffer of observations (slot
-    ``t % (delay_steps + 1)`` holds the observation of episode step ``t``); ``steps`` ``(N,)``
+    ``history`` ``(N, delay_steps + 2, obs_dim)`` ring buffer of observations (slot
+    ``t % (delay_steps + 2)`` holds the observation of episode step ``t``: the perceived one and
+    the one before it, to see whether the drone is slowing); ``steps`` ``(N,)``
     observations seen this episode; ``keys`` ``(N, 3)`` keys held, {-1, 0, 1} per NED axis;
     ``held_for`` ``(N,)`` steps the current key combination has been held; ``away_for`` ``(N,)``
     consecutive perceived steps of wrong heading; ``interventions`` and ``intervention_steps``
@@ -284,7 +324,7 @@ class OperatorPolicy:
             return torch.zeros(n, *shape, dtype=dtype)
 
         return OperatorState(
-            history=zeros(self.config.delay_steps + 1, cfg.obs_dim, dtype=torch.float32),
+            history=zeros(self.config.delay_steps + 2, cfg.obs_dim, dtype=torch.float32),
             steps=zeros(),
             keys=zeros(3, dtype=torch.float32),
             held_for=zeros(),
@@ -309,22 +349,31 @@ class OperatorPolicy:
 
     # ------------------------------------------------------------------ the operator
     def perceive(self, obs: torch.Tensor, op: OperatorState):
-        """Push ``obs`` into the ring buffer; return ``(seen, valid)``: the observation of
-        ``delay_steps`` steps ago ``(N, obs_dim)`` and whether it exists ``(N,)``."""
-        size = self.config.delay_steps + 1
+        """Push ``obs`` into the ring buffer; return ``(seen, before, valid)``: the observation
+        of ``delay_steps`` steps ago and the one of the step before it, each ``(N, obs_dim)``,
+        and whether they exist, ``(N, 2)`` bool."""
+        size = self.config.delay_steps + 2
         rows = torch.arange(obs.shape[0])
         history = op.history.clone()
         obs_cpu = obs.detach().to("cpu", torch.float32)
         history[rows, op.steps % size] = obs_cpu
         seen_step = op.steps - self.config.delay_steps
         seen = history[rows, seen_step.clamp_min(0) % size]
+        before = history[rows, (seen_step - 1).clamp_min(0) % size]
         op.history = history
         op.steps = op.steps + 1
-        return seen, seen_step >= 0
+        return seen, before, torch.stack([seen_step >= 0, seen_step >= 1], dim=-1)
 
-    def intended_keys(self, seen: torch.Tensor, away_for: torch.Tensor):
-        """Keys the operator wants from a perceived observation: ``(N, 3)`` and the updated
-        wrong-heading counter ``(N,)``."""
+    def intended_keys(
+        self,
+        seen: torch.Tensor,
+        before: torch.Tensor,
+        away_for: torch.Tensor,
+        has_before: torch.Tensor,
+    ):
+        """Keys the operator wants from a perceived observation ``seen`` (and ``before``, the
+        one a step earlier, where ``has_before``): ``(N, 3)`` and the updated wrong-heading
+        counter ``(N,)``."""
         env, c = self.env_config, self.config
         rel = seen[:, 0:2] * env.obs_distance_scale
         vel = seen[:, 3:6] * env.max_horizontal_speed
@@ -356,6 +405,12 @@ class OperatorPolicy:
         slide = slide * torch.where((slide * travel).sum(-1, keepdim=True) >= 0, 1.0, -1.0)
         keys[:, :2] = torch.where(blocked[:, None], _eight_way(slide), keys[:, :2])
         threat = threat | blocked
+        # 0. Closing on a wall without slowing, nearer than the stopping distance: brake.
+        if c.brake_rule:
+            brake, wall = self._closing_without_slowing(seen, before, hits, vel, travel)
+            brake = brake & has_before  # slowing or not needs two perceived steps
+            keys[:, :2] = torch.where(brake[:, None], _eight_way(-wall), keys[:, :2])
+            threat = threat | brake
         if env.ray_down:
             down = seen[:, 9 + h + int(env.ray_up)] * env.ray_max_range
             low = (down < c.ground_distance) & (vel[:, 2] > 0)
@@ -371,11 +426,26 @@ class OperatorPolicy:
         keys[:, :2] = torch.where(steer[:, None], _eight_way(bearing), keys[:, :2])
         return keys, away_for
 
+    def _closing_without_slowing(self, seen, before, hits, vel, travel):
+        """The brake rule: ``(brake (N,) bool, wall direction (N, 2))``."""
+        env, c = self.env_config, self.config
+        ahead = travel @ self.horizontal.T >= math.cos(math.radians(c.cone_deg))
+        nearest, k = torch.where(ahead, hits, math.inf).min(dim=-1)
+        wall = self.horizontal[k]
+        closing = (vel[:, :2] * wall).sum(-1)  # m/s toward the wall, now and a step before
+        closing_before = (before[:, 3:5] * env.max_horizontal_speed * wall).sum(-1)
+        v = closing.clamp_min(0.0)
+        stopping = v * v / (2.0 * c.brake_deceleration) + v * c.brake_margin_s + c.brake_buffer
+        not_slowing = closing >= closing_before - _SLOWING_TOLERANCE
+        brake = (closing > c.brake_min_speed) & (nearest < stopping) & not_slowing
+        return brake, wall
+
     def operator_step(self, obs: torch.Tensor, op: OperatorState):
         """One agent step of the operator: ``(keys (N, 3) on obs.device, next state)``."""
         c = self.config
-        seen, valid = self.perceive(obs, op)
-        intended, away_for = self.intended_keys(seen, op.away_for)
+        seen, before, perceived = self.perceive(obs, op)
+        valid = perceived[:, 0]
+        intended, away_for = self.intended_keys(seen, before, op.away_for, perceived[:, 1])
         intended = torch.where(valid[:, None], intended, 0.0)
         op.away_for = torch.where(valid, away_for, 0)
 
