@@ -164,3 +164,51 @@ def test_key_over_websocket_applies_within_one_agent_step(keys, axis, sign):
             await handle.close()
 
     asyncio.run(main())
+
+
+class _SlowSession:
+    """A play session stand-in ticking at 1 Hz whose tick only counts."""
+
+    rate_hz = 1.0
+    message_types = "play"
+
+    def __init__(self) -> None:
+        self.ticks = 0
+
+    def greeting(self):
+        return []
+
+    def handle(self, message, now=None):
+        return []
+
+    def tick(self):
+        self.ticks += 1
+        return []
+
+
+def test_an_input_runs_the_upcoming_tick_at_once_in_its_slot():
+    """An input wakes the tick loop for the upcoming slot (1 Hz here: without the wake-up this
+    test would wait a whole period); a slot already taken by an early tick is not taken twice:
+    the loop first waits until that slot's own period begins."""
+    from uavrl.viewer.server import ServerHandle
+
+    async def main():
+        handle = ServerHandle(_SlowSession(), "127.0.0.1")
+        loop = asyncio.get_running_loop()
+        start = loop.time()
+        waiting = asyncio.create_task(handle._wait_for_slot(start + 30.0, period=60.0))
+        await asyncio.sleep(0.01)
+        handle._input.set()
+        assert await waiting  # woken by the input, not timed out
+        # The previous tick ran early (the slot is more than a period away): an input that is
+        # already pending acts only once the slot's period begins, 0.2 s from now.
+        start = loop.time()
+        waiting = asyncio.create_task(handle._wait_for_slot(start + 0.3, period=0.1))
+        await asyncio.sleep(0)
+        handle._input.set()
+        assert await waiting
+        assert loop.time() >= start + 0.2
+        # No input: the slot's time comes and the wait ends without an early tick.
+        assert not await handle._wait_for_slot(loop.time() + 0.05, period=1.0)
+
+    asyncio.run(main())

@@ -6,11 +6,13 @@ chromium (Playwright, ``/usr/bin/chromium``), and reports as JSON:
 
 * ``frames_per_s``: frame messages the page received per second while the sim runs in real
   time, and ``sim_steps_per_s``: distinct agent steps among them (the server's tick rate);
-* ``render_fps``: frames the page drew per second (software WebGL in headless chromium);
+* ``render_fps``: frames the page drew per second (software WebGL in headless chromium), and
+  ``pixel_ratio``: the drawing-buffer scale the page settled at (it steps down while renders
+  fall behind the stream);
 * ``key_to_apply_ms``: key event in the page (``Date.now()``) to the server step applying it
   (same host, same clock);
 * ``key_to_frame_ms``: key event to the arrival of the first frame computed with it (what a
-  person sees: includes waiting for the next 30 Hz tick and the trip back).
+  person sees, less drawing it: the step, the trip back and any wait in the page queue).
 """
 
 from __future__ import annotations
@@ -102,6 +104,7 @@ def measure(
                 key_to_apply.append(page.evaluate("uavrl.lastFrame.input_latency_ms"))
                 time.sleep(0.1)
             key_to_frame = page.evaluate("uavrl.latencies")
+            pixel_ratio = page.evaluate("uavrl.pixelRatio")
             # Server tick rate from the stream itself: steps advanced per second of server time.
             page.evaluate(
                 "window.__s = [uavrl.lastFrame.server_time, uavrl.lastFrame.step,"
@@ -125,6 +128,7 @@ def measure(
         "frames_per_s": round(frames_per_s, 1),
         "sim_steps_per_s": None if sim_rate is None else round(sim_rate, 1),
         "render_fps_median": sorted(renders)[len(renders) // 2] if renders else None,
+        "pixel_ratio": pixel_ratio,
         "key_to_apply_ms": _stats([v for v in key_to_apply if v is not None]),
         "key_to_frame_ms": _stats(key_to_frame),
     }

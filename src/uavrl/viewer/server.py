@@ -11,7 +11,9 @@ accepts WebSocket connections only from pages of its own origin (no cross-site c
 A tick task calls the session's ``tick()`` at its rate (``session.rate_hz``: urban pursuit's
 30 Hz and attitude tracking's 50 Hz agent rates, 10 steps/s for IoT collection) on the event
 loop and broadcasts the frames; when a tick runs late the schedule restarts rather than
-bursting.
+bursting. A key input runs the upcoming tick at once instead of at its time (it takes that
+tick's slot: the rate stays the session's, the simulation at most one tick ahead of the wall
+clock), so a key acts in the step after it arrives without waiting for the schedule.
 """
 
 from __future__ import annotations
@@ -115,8 +117,10 @@ class ServerHandle:
     rejected: int = 0
     ticks: int = 0
     tick_errors: int = 0
+    early_ticks: int = 0
     _server: Any = None
     _task: asyncio.Task | None = None
+    _input: asyncio.Event = field(default_factory=asyncio.Event)
 
     @property
     def url(self) -> str:
@@ -188,6 +192,8 @@ class ServerHandle:
                 try:
                     message = parse_message(raw, schema)
                     replies = self.session.handle(message, now=now)
+                    if message.get("type") == "input":
+                        self._input.set()  # the tick loop may run the next step now
                 except MessageError as exc:
                     self.rejected += 1
                     replies = [error_message(exc)]
@@ -216,11 +222,30 @@ class ServerHandle:
                 if self.clients:
                     broadcast(self.clients, encode(message))
             next_time += period
-            delay = next_time - loop.time()
-            if delay < -period:  # fell behind: restart the schedule, no burst
+            if next_time - loop.time() < -period:  # fell behind: restart the schedule, no burst
                 next_time = loop.time()
-                delay = 0.0
-            await asyncio.sleep(max(delay, 0.0))
+            if await self._wait_for_slot(next_time, period):
+                self.early_ticks += 1
+
+    async def _wait_for_slot(self, slot: float, period: float) -> bool:
+        """Sleep until loop time ``slot``, or less: an input that arrives within the period
+        before ``slot`` runs that slot's tick at once (True). The early tick takes its slot, so
+        the rate stays the session's and the simulation is never more than one tick ahead of
+        the wall clock, while a key takes effect one step after it arrives instead of waiting
+        up to a period for the next tick."""
+        loop = asyncio.get_running_loop()
+        self._input.clear()  # the tick that just ran applied every input received before it
+        ahead = slot - period - loop.time()
+        if ahead > 0:  # the previous tick ran early: its own slot has not come yet
+            await asyncio.sleep(ahead)
+        delay = slot - loop.time()
+        if delay <= 0:
+            return False
+        try:
+            await asyncio.wait_for(self._input.wait(), delay)
+        except TimeoutError:
+            return False
+        return True
 
 
 async def start_server(

@@ -47,14 +47,20 @@ let MOVE = KEYMAPS[URBAN];
 const state = {
   mode: null, hello: null, frames: 0, lastFrame: null, errors: [], latencies: [],
   fpsReceived: 0, renderFps: 0, frameTimes: [], connected: false, scenes: 0, task: null,
-  view: null,
+  view: null, pixelRatio: Math.min(window.devicePixelRatio || 1, 2),
 };
 window.uavrl = state;
 
 // ------------------------------------------------------------------ renderer
 const canvas = $("view");
 const renderer = new THREE.WebGLRenderer({ canvas, antialias: false });
-renderer.setPixelRatio(Math.min(window.devicePixelRatio || 1, 2));
+// Adaptive resolution: where the page cannot draw every streamed frame (a software renderer,
+// no GPU), each render blocks the main thread long enough that key events queue behind it.
+// Then the drawing-buffer scale steps down (to at most MIN_PIXEL_RATIO) until renders keep up
+// with the stream; with a GPU it stays at the device's ratio.
+const MAX_PIXEL_RATIO = Math.min(window.devicePixelRatio || 1, 2);
+const MIN_PIXEL_RATIO = 0.4;
+renderer.setPixelRatio(MAX_PIXEL_RATIO);
 const scene = new THREE.Scene();
 scene.background = new THREE.Color(0x9ec5e8);
 scene.fog = new THREE.Fog(0x9ec5e8, 220, 520);
@@ -684,7 +690,7 @@ function updateHud(f) {
     ["interventions", `${iv.count} · ${fmt(iv.duration)} s`],
     ["last outcome", f.outcome || "–"],
     ["episodes", `${s.episodes ?? 0} (✓${good} ✗${bad})`],
-    ["stream", `${state.fpsReceived} frames/s · render ${state.renderFps} fps`],
+    ["stream", `${state.fpsReceived} frames/s · render ${state.renderFps} fps at ${state.pixelRatio.toFixed(2)}x`],
   ];
   $("hud").innerHTML = rows
     .map(([k, v]) => `<div class="row"><span class="k">${k}</span><span>${v}</span></div>`)
@@ -862,10 +868,22 @@ function animate() {
   const now = performance.now();
   if (now - renderWindow >= 1000) {
     state.renderFps = renderCount;
+    adaptResolution(renderCount, state.fpsReceived);
     renderCount = 0;
     renderWindow = now;
   }
   requestAnimationFrame(animate);
+}
+let behind = 0; // consecutive seconds in which renders fell behind the stream
+function adaptResolution(renders, received) {
+  // A hidden tab's animation frames are throttled: that is not the renderer falling behind.
+  if (document.hidden || received < 10) return;
+  behind = renders < 0.9 * received ? behind + 1 : 0;
+  if (behind >= 2 && state.pixelRatio > MIN_PIXEL_RATIO) {
+    state.pixelRatio = Math.max(MIN_PIXEL_RATIO, state.pixelRatio * 0.7);
+    renderer.setPixelRatio(state.pixelRatio);
+    behind = 0;
+  }
 }
 camera.position.set(0, 60, 90);
 connect();
