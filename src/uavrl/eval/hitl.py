@@ -386,7 +386,7 @@ class OperatorPolicy:
         travel = torch.where(moving, vel[:, :2] / speed.clamp_min(1e-6), bearing)
         keys = torch.zeros(seen.shape[0], 3)
 
-        # 1. Imminent collision: nearest horizontal ray within the cone of travel.
+        # 2. Escape (off by default): nearest horizontal ray within the cone of travel.
         ahead = travel @ self.horizontal.T >= math.cos(math.radians(c.cone_deg))
         nearest, k = torch.where(ahead, hits, math.inf).min(dim=-1)
         reach = torch.clamp_min(speed[:, 0] * c.time_to_contact_s, c.collision_distance)
@@ -396,7 +396,7 @@ class OperatorPolicy:
         sign = torch.where((side * bearing).sum(-1, keepdim=True) >= 0, 1.0, -1.0)
         escape = -c.away_weight * u + c.side_weight * sign * side
         keys[:, :2] = torch.where(threat[:, None], _eight_way(escape), 0.0)
-        # 1b. The way to the target is blocked: slide around the building.
+        # 3. The way to the target is blocked: slide around the building.
         toward = bearing @ self.horizontal.T >= math.cos(math.radians(c.cone_deg))
         near_t, j = torch.where(toward, hits, math.inf).min(dim=-1)
         blocked = (near_t < c.blocked_distance) & ~threat
@@ -405,18 +405,19 @@ class OperatorPolicy:
         slide = slide * torch.where((slide * travel).sum(-1, keepdim=True) >= 0, 1.0, -1.0)
         keys[:, :2] = torch.where(blocked[:, None], _eight_way(slide), keys[:, :2])
         threat = threat | blocked
-        # 0. Closing on a wall without slowing, nearer than the stopping distance: brake.
+        # 1. Closing on a wall without slowing, nearer than the stopping distance: brake
+        # (applied after 2 and 3, so that it wins where they fire too).
         if c.brake_rule:
-            brake, wall = self._closing_without_slowing(seen, before, hits, vel, travel)
+            brake, wall = self._closing_without_slowing(before, hits, vel, travel)
             brake = brake & has_before  # slowing or not needs two perceived steps
             keys[:, :2] = torch.where(brake[:, None], _eight_way(-wall), keys[:, :2])
             threat = threat | brake
-        if env.ray_down:
+        if env.ray_down:  # 4. the ground
             down = seen[:, 9 + h + int(env.ray_up)] * env.ray_max_range
             low = (down < c.ground_distance) & (vel[:, 2] > 0)
             keys[:, 2] = torch.where(low, -1.0, 0.0)
 
-        # 2. Wrong heading (or stalled) for a while, far enough from the target.
+        # 5. Wrong heading (or stalled) for a while, far enough from the target.
         cos_err = (travel * bearing).sum(-1)
         wrong = ((cos_err < math.cos(math.radians(c.bearing_deg))) | ~moving[:, 0]) & (
             dist[:, 0] > c.bearing_min_distance
@@ -426,8 +427,10 @@ class OperatorPolicy:
         keys[:, :2] = torch.where(steer[:, None], _eight_way(bearing), keys[:, :2])
         return keys, away_for
 
-    def _closing_without_slowing(self, seen, before, hits, vel, travel):
-        """The brake rule: ``(brake (N,) bool, wall direction (N, 2))``."""
+    def _closing_without_slowing(self, before, hits, vel, travel):
+        """The brake rule on the perceived ray hits ``(N, H)`` m, velocity ``(N, 3)`` m/s NED and
+        direction of travel ``(N, 2)``, and the observation a step earlier: ``(brake (N,)
+        bool, wall direction (N, 2))``."""
         env, c = self.env_config, self.config
         ahead = travel @ self.horizontal.T >= math.cos(math.radians(c.cone_deg))
         nearest, k = torch.where(ahead, hits, math.inf).min(dim=-1)
