@@ -85,6 +85,11 @@ def make_generator(seed: int, device: torch.device) -> torch.Generator:
     return generator
 
 
+def _next_multiple(step: int, every: int) -> int:
+    """The smallest multiple of ``every`` above ``step``."""
+    return (step // every + 1) * every
+
+
 def check_config(
     config: Any,
     positive: tuple[str, ...] = (),
@@ -163,7 +168,7 @@ class TrainingRun:
         # Snapshots fall on multiples of snapshot_every, so a resumed run keeps the same grid.
         self.snapshot_every = snapshot_every
         self.next_snapshot = (
-            (start_step // snapshot_every + 1) * snapshot_every if snapshot_every > 0 else math.inf
+            _next_multiple(start_step, snapshot_every) if snapshot_every > 0 else math.inf
         )
         self.bar = tqdm(
             total=total_steps,
@@ -236,7 +241,7 @@ class TrainingRun:
         if self.step >= self.next_snapshot:
             snapshot = self.checkpoint_path.parent / SNAPSHOT_DIR / f"step_{self.step:09d}"
             save_checkpoint(snapshot, **common)
-            self.next_snapshot = (self.step // self.snapshot_every + 1) * self.snapshot_every
+            self.next_snapshot = _next_multiple(self.step, self.snapshot_every)
         return self.saved
 
     def close(self) -> None:

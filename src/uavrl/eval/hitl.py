@@ -386,12 +386,13 @@ class OperatorPolicy:
         travel = torch.where(moving, vel[:, :2] / speed.clamp_min(1e-6), bearing)
         keys = torch.zeros(seen.shape[0], 3)
 
-        # 2. Escape (off by default): nearest horizontal ray within the cone of travel.
+        # The nearest building ahead: ray u at distance `nearest` (rules 1 and 2).
         ahead = travel @ self.horizontal.T >= math.cos(math.radians(c.cone_deg))
         nearest, k = torch.where(ahead, hits, math.inf).min(dim=-1)
+        u = self.horizontal[k]
+        # 2. Escape (off by default).
         reach = torch.clamp_min(speed[:, 0] * c.time_to_contact_s, c.collision_distance)
         threat = nearest < reach
-        u = self.horizontal[k]
         side = torch.stack([-u[:, 1], u[:, 0]], dim=-1)
         sign = torch.where((side * bearing).sum(-1, keepdim=True) >= 0, 1.0, -1.0)
         escape = -c.away_weight * u + c.side_weight * sign * side
@@ -408,9 +409,9 @@ class OperatorPolicy:
         # 1. Closing on a wall without slowing, nearer than the stopping distance: brake
         # (applied after 2 and 3, so that it wins where they fire too).
         if c.brake_rule:
-            brake, wall = self._closing_without_slowing(before, hits, vel, travel)
+            brake = self._closing_without_slowing(before, nearest, u, vel)
             brake = brake & has_before  # slowing or not needs two perceived steps
-            keys[:, :2] = torch.where(brake[:, None], _eight_way(-wall), keys[:, :2])
+            keys[:, :2] = torch.where(brake[:, None], _eight_way(-u), keys[:, :2])
             threat = threat | brake
         if env.ray_down:  # 4. the ground
             down = seen[:, 9 + h + int(env.ray_up)] * env.ray_max_range
@@ -427,21 +428,17 @@ class OperatorPolicy:
         keys[:, :2] = torch.where(steer[:, None], _eight_way(bearing), keys[:, :2])
         return keys, away_for
 
-    def _closing_without_slowing(self, before, hits, vel, travel):
-        """The brake rule on the perceived ray hits ``(N, H)`` m, velocity ``(N, 3)`` m/s NED and
-        direction of travel ``(N, 2)``, and the observation a step earlier: ``(brake (N,)
-        bool, wall direction (N, 2))``."""
+    def _closing_without_slowing(self, before, nearest, wall, vel):
+        """The brake rule, ``(N,)`` bool, for the nearest building ahead at ``nearest`` ``(N,)``
+        m along the ray ``wall`` ``(N, 2)``, the perceived velocity ``vel`` ``(N, 3)`` m/s NED
+        and the observation a step earlier, ``before``."""
         env, c = self.env_config, self.config
-        ahead = travel @ self.horizontal.T >= math.cos(math.radians(c.cone_deg))
-        nearest, k = torch.where(ahead, hits, math.inf).min(dim=-1)
-        wall = self.horizontal[k]
         closing = (vel[:, :2] * wall).sum(-1)  # m/s toward the wall, now and a step before
         closing_before = (before[:, 3:5] * env.max_horizontal_speed * wall).sum(-1)
         v = closing.clamp_min(0.0)
         stopping = v * v / (2.0 * c.brake_deceleration) + v * c.brake_margin_s + c.brake_buffer
         not_slowing = closing >= closing_before - _SLOWING_TOLERANCE
-        brake = (closing > c.brake_min_speed) & (nearest < stopping) & not_slowing
-        return brake, wall
+        return (closing > c.brake_min_speed) & (nearest < stopping) & not_slowing
 
     def operator_step(self, obs: torch.Tensor, op: OperatorState):
         """One agent step of the operator: ``(keys (N, 3) on obs.device, next state)``."""

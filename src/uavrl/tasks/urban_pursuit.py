@@ -163,7 +163,7 @@ class UrbanPursuitConfig:
     """Building geometry and placement."""
     compile_physics: bool = False
     """Run the quadrotor and its controller with torch.compile (faster at every batch size:
-    about 10x the physics at one env, 2.7x at 4096). The first step, and the first after a
+    about 8x the physics at one env and at 4096). The first step, and the first after a
     change of batch size, compiles for about 40 s. Results equal eager's to float rounding."""
     compile_sensors: bool = False
     """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
