@@ -53,33 +53,25 @@ def build_algo_config(algo: str, preset: str | None, overrides: dict[str, Any]):
     for key, raw in overrides.items():
         if key not in fields:
             raise UsageError(f"{algo} has no config field {key!r}; see --help-config")
-        parsed[key] = _parse_value(key, raw, getattr(config, key))
+        parsed[key] = _parse_value(config, key, raw)
     try:
         return dataclasses.replace(config, **parsed)
     except (TypeError, ValueError) as exc:
         raise UsageError(str(exc)) from None
 
 
-def _parse_value(key: str, raw: Any, current: Any) -> Any:
-    """``raw`` (a ``--set``/``--env-set`` string) as the type of the field's ``current``."""
+def _parse_value(config: Any, key: str, raw: Any) -> Any:
+    """``raw`` (a ``--set``/``--env-set`` string) as a value of field ``key`` of ``config``'s
+    class, by the field's annotated type (:func:`uavrl.core.config.parse_field_value`:
+    ``2.7`` is not an int, ``inf`` is not a float, ``yes`` is not a bool)."""
+    from uavrl.core.config import parse_field_value
+
     if not isinstance(raw, str):
         return raw
     try:
-        if isinstance(current, bool):
-            if raw.lower() not in ("true", "false", "1", "0"):
-                raise ValueError
-            return raw.lower() in ("true", "1")
-        if isinstance(current, int):
-            return int(float(raw))
-        if isinstance(current, float):
-            return float(raw)
-        if isinstance(current, tuple):
-            return tuple(int(v) for v in raw.split(",") if v)
-        if hasattr(type(current), "__members__"):
-            return type(current)(raw)
-    except ValueError:
-        raise UsageError(f"bad value {raw!r} for {key} (current {current!r})") from None
-    return raw
+        return parse_field_value(type(config), key, raw)
+    except ValueError as exc:
+        raise UsageError(f"{exc} (current {getattr(config, key)!r})") from None
 
 
 def config_help(algo: str, preset: str | None = None) -> str:
@@ -116,7 +108,7 @@ def _env_overrides(items: list[str] | None, task: TaskSpec) -> dict[str, Any]:
     for key, raw in _pairs(items, "--env-set").items():
         if not hasattr(config, key) or key.startswith("_"):
             raise UsageError(f"{type(config).__name__} has no field {key!r}")
-        out[key] = _parse_value(key, raw, getattr(config, key))
+        out[key] = _parse_value(config, key, raw)
     return out
 
 

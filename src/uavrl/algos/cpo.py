@@ -31,10 +31,8 @@ bottom: config -> agent -> rollout -> dual -> line search -> update -> train loo
 
 from __future__ import annotations
 
-import dataclasses
 import enum
 import math
-import typing
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,47 +72,12 @@ from uavrl.algos.training import (
     save_on_interrupt,
     start_run,
 )
+from uavrl.core.config import check_field_types
 
 ALGO = "cpo"
 
 
 # ---------------------------------------------------------------------------- config
-def check_field_types(config: Any) -> None:
-    """``ValueError`` naming the first field of a config dataclass whose value is not of its
-    annotated type: a bool field takes only a bool, an int field an int (not a bool), a float
-    field an int or float (not a bool), a ``tuple[int, ...]`` a tuple of ints, an enum field a
-    member (a string is never a number or a bool)."""
-    for name, hint in _type_hints(type(config)).items():
-        value = getattr(config, name)
-        if hint is bool:
-            ok = isinstance(value, bool)
-        elif hint is int:
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        elif hint is float:
-            ok = isinstance(value, int | float) and not isinstance(value, bool)
-        elif typing.get_origin(hint) is tuple:
-            ok = isinstance(value, tuple) and all(
-                isinstance(v, int) and not isinstance(v, bool) for v in value
-            )
-        elif isinstance(hint, type):
-            ok = isinstance(value, hint)
-        else:
-            ok = True
-        if not ok:
-            where = f"{type(config).__name__}.{name}"
-            got = f"got {value!r} ({type(value).__name__})"
-            if isinstance(hint, type) and issubclass(hint, enum.Enum):
-                allowed = ", ".join(repr(m.value) for m in hint)
-                raise ValueError(f"{where} must be one of {allowed} (a {hint.__name__}), {got}")
-            kind = getattr(hint, "__name__", str(hint))
-            raise ValueError(f"{where} must be of type {kind}, {got}")
-
-
-def _type_hints(cls: type) -> dict[str, Any]:
-    hints = typing.get_type_hints(cls)
-    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
-
-
 @dataclass(frozen=True)
 class CPOConfig:
     """CPO hyperparameters. Defaults: the attitude line's table where it has a value (gamma,

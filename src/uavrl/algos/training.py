@@ -27,6 +27,7 @@ from torch import nn
 
 from uavrl.algos.checkpoint import save_checkpoint
 from uavrl.algos.logger import EpisodeStats, RunLogger
+from uavrl.core.config import check_field_types
 from uavrl.core.progress import progress_bar
 
 CHECKPOINT_DIR = "checkpoint"
@@ -97,8 +98,10 @@ def check_config(
     unit: tuple[str, ...] = (),
     non_negative: tuple[str, ...] = (),
 ) -> None:
-    """Raise ``ValueError`` naming the first field that is not > 0 (``positive``), in
-    ``[0, 1]`` (``unit``) or >= 0 (``non_negative``)."""
+    """Raise ``ValueError`` naming the first field whose value is not of its annotated type
+    (:func:`uavrl.core.config.check_field_types`), or not > 0 (``positive``), in ``[0, 1]``
+    (``unit``) or >= 0 (``non_negative``)."""
+    check_field_types(config)
     for name in non_negative:
         if not getattr(config, name) >= 0:
             raise ValueError(
