@@ -4,10 +4,11 @@ Skipped (with the reason) only when chromium or the ``playwright`` package is mi
 them with ``apt-get install -y chromium`` and ``pip install playwright`` (no ``playwright
 install``: the system chromium is used through ``executable_path``).
 
-Nothing here waits on the wall clock: each wait is for a condition in the page (Playwright's
-``wait_for_function``) or on the server (a tick it counted, a state it reached), bounded only
-by the hang guard (:data:`viewer_helpers.HANG_GUARD_S`), so a busy machine makes the tests
-slower, never wrong.
+Nothing here waits on the wall clock: each wait is for a condition in the page
+(:func:`viewer_helpers.wait_in_page`: Playwright's ``wait_for_function`` needs ``eval``, which
+the page's Content-Security-Policy forbids) or on the server (a tick it counted, a state it
+reached), bounded only by the hang guard (:data:`viewer_helpers.HANG_GUARD_S`), so a busy
+machine makes the tests slower, never wrong.
 """
 
 from __future__ import annotations
@@ -40,7 +41,7 @@ sync_api = pytest.importorskip(
 )
 
 from PIL import Image  # noqa: E402
-from viewer_helpers import HANG_GUARD_S, ServerThread  # noqa: E402
+from viewer_helpers import HANG_GUARD_S, ServerThread, wait_in_page  # noqa: E402
 
 from uavrl.viewer.recording import Recorder, load_recording  # noqa: E402
 from uavrl.viewer.session import PlaySession, ReplaySession  # noqa: E402
@@ -63,20 +64,30 @@ def play_server():
     server.stop()
 
 
+REPORT_CSP_VIOLATIONS = """
+document.addEventListener("securitypolicyviolation", (e) => {
+  setTimeout(() => { throw new Error(`CSP violation: ${e.violatedDirective} ${e.blockedURI}`); });
+});
+"""
+"""Init script: anything the page's Content-Security-Policy blocks becomes a page error (so
+each test's ``errors == []`` also says the page works under its CSP)."""
+
+
 def open_page(browser, url):
     page = browser.new_page(viewport={"width": 800, "height": 500})
     page.set_default_timeout(HANG_GUARD_S * 1000)  # every wait below: a hang guard only
     errors = []
     page.on("pageerror", lambda e: errors.append(str(e)))
+    page.add_init_script(REPORT_CSP_VIOLATIONS)
     page.goto(url)
-    page.wait_for_function("window.uavrl && window.uavrl.frames > 5 && window.uavrl.scenes > 0")
+    wait_in_page(page, "window.uavrl && window.uavrl.frames > 5 && window.uavrl.scenes > 0")
     return page, errors
 
 
 def wait_for_renders(page, count: int = 10) -> None:
     """Until the page has drawn ``count`` more times (the camera has settled on the scene)."""
     renders = page.evaluate("window.uavrl.renders")
-    page.wait_for_function(f"window.uavrl.renders >= {renders + count}")
+    wait_in_page(page, f"window.uavrl.renders >= {renders + count}")
 
 
 def test_page_loads_and_canvas_is_not_blank(browser, play_server):
@@ -116,7 +127,7 @@ received under human control from now on (a record: polling ``lastFrame`` could 
 def wait_for_page_frame(page, frame) -> None:
     """Until the page has received ``frame`` (a server frame under human control)."""
     e, k = frame["episode"], frame["step"]
-    page.wait_for_function(f"window.uavrl.humanFrames.some(([e, k]) => e === {e} && k === {k})")
+    wait_in_page(page, f"window.uavrl.humanFrames.some(([e, k]) => e === {e} && k === {k})")
 
 
 def press_until_applied(page, server, key: str, attempts: int = 5):
@@ -165,7 +176,7 @@ def test_key_press_changes_commanded_velocity_within_one_step(
         assert entry["steps"] == 1  # applied by the first agent step after it arrived
         assert frame["control"] == "human"
         assert sign * frame["command_velocity"][axis] > 0
-        page.wait_for_function("window.uavrl.latencies.length > 0")
+        wait_in_page(page, "window.uavrl.latencies.length > 0")
         wait_for_page_frame(page, frame)  # the page got that very frame
         release_key(page, play_server, key, entry)
     finally:
@@ -197,9 +208,9 @@ def test_replay_pause_and_seek(browser, replay_server):
         assert page.evaluate("window.uavrl.mode") == "replay"
         assert page.locator("#replay").is_visible()
         page.keyboard.press("KeyP")  # pause
-        page.wait_for_function("window.uavrl.replay && !window.uavrl.replay.playing")
+        wait_in_page(page, "window.uavrl.replay && !window.uavrl.replay.playing")
         page.locator("#seek").fill("57")
-        page.wait_for_function("window.uavrl.lastFrame.replay.index === 57")
+        wait_in_page(page, "window.uavrl.lastFrame.replay.index === 57")
         position = page.evaluate("window.uavrl.lastFrame.drone_position")
         assert position == rec.frames[57]["drone_position"]
         assert page.inner_text("#position") == f"58 / {len(rec.frames)}"
@@ -208,10 +219,10 @@ def test_replay_pause_and_seek(browser, replay_server):
         frames = page.evaluate("window.uavrl.frames")
         server.wait_ticks(10)
         assert server.call(lambda: (session.index, session.playing)) == (57, False)
-        page.wait_for_function(f"window.uavrl.frames >= {frames + 10}")
+        wait_in_page(page, f"window.uavrl.frames >= {frames + 10}")
         assert page.evaluate("window.uavrl.lastFrame.replay.index") == 57
         page.locator("#playpause").click()
-        page.wait_for_function("window.uavrl.lastFrame.replay.index > 57")
+        wait_in_page(page, "window.uavrl.lastFrame.replay.index > 57")
     finally:
         page.close()
     assert errors == []
@@ -291,7 +302,7 @@ def test_runway_page_draws_the_landing_and_its_camera_inset(browser, runway_serv
     page, errors = open_page(browser, server.handle.url)
     try:
         assert page.evaluate("window.uavrl.view") == "uavrl/RunwayLanding-v0"
-        page.wait_for_function("window.uavrl.inset && window.uavrl.inset.draws > 2")
+        wait_in_page(page, "window.uavrl.inset && window.uavrl.inset.draws > 2")
         wait_for_renders(page)
         pixels = canvas_pixels(page)
         # Not blank: sky, grass grid, the runway and its markings, the aircraft, the trail.

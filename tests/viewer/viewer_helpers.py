@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import json
 import threading
 
 from uavrl.viewer.webserver import start_server
@@ -100,3 +101,26 @@ class ServerThread:
         asyncio.run_coroutine_threadsafe(self.handle.close(), self.loop).result(HANG_GUARD_S)
         self.loop.call_soon_threadsafe(self.loop.stop)
         self._thread.join(HANG_GUARD_S)
+
+
+def wait_in_page(page, condition: str):
+    """Until the JavaScript expression ``condition`` is truthy in ``page``; returns its value.
+
+    Playwright's ``wait_for_function`` compiles its predicate with ``eval`` inside the page,
+    which the viewer's Content-Security-Policy (no ``unsafe-eval``) forbids; this sends the
+    check as the source of a function (compiled by the browser's debugger protocol, outside
+    the page's CSP) that re-evaluates ``condition`` at every animation frame. An error in
+    ``condition`` fails the wait; the hang guard bounds it.
+    """
+    script = f"""() => new Promise((resolve, reject) => {{
+      const guard = setTimeout(
+        () => reject(new Error("hung: " + {json.dumps(condition)} + " stayed false")),
+        {HANG_GUARD_S * 1000:.0f});
+      const check = () => {{
+        let value;
+        try {{ value = ({condition}); }} catch (err) {{ clearTimeout(guard); reject(err); return; }}
+        if (value) {{ clearTimeout(guard); resolve(value); }} else requestAnimationFrame(check);
+      }};
+      check();
+    }})"""
+    return page.evaluate(script)

@@ -23,6 +23,10 @@ MAX_MESSAGE_BYTES = 4096
 """Largest client message accepted (bytes of UTF-8); larger ones get an ``error`` reply."""
 WS_MAX_SIZE = 65536
 """Hard WebSocket frame limit: a larger frame closes that connection (code 1009)."""
+MAX_RATE_HZ = 240.0
+"""Fastest tick rate a served session or a recording may ask for (steps per second): the rate
+is in (0, MAX_RATE_HZ]. 0 would freeze the server; a huge rate keeps a core busy ticking and
+starves the handshakes of new clients. Every task plays at 50 Hz or less."""
 
 MOVE_KEYS = ("forward", "back", "left", "right", "up", "down")
 """Urban pursuit's logical movement keys (see docs/viewer.md for every task's key map)."""
@@ -122,6 +126,16 @@ def parse_message(raw: str | bytes, schema: Schema) -> dict:
         elif required:
             raise MessageError("bad_field", f"{kind!r} needs the field {name!r}")
     return clean
+
+
+def check_rate_hz(value: Any, what: str = "rate_hz") -> float:
+    """``value`` as a float if it is a number in (0, :data:`MAX_RATE_HZ`]; else ``ValueError``
+    naming ``what`` and the allowed range."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"{what} must be a number in (0, {MAX_RATE_HZ:g}], got {value!r}")
+    if not (math.isfinite(value) and 0 < value <= MAX_RATE_HZ):
+        raise ValueError(f"{what} must be in (0, {MAX_RATE_HZ:g}] steps per second, got {value!r}")
+    return float(value)
 
 
 def _reject_constant(name: str) -> None:

@@ -14,9 +14,9 @@ from typing import Any
 
 import torch
 
-from uavrl.viewer.recording import Recorder
+from uavrl.viewer.recording import Recorder, check_output_path
 from uavrl.viewer.session import PlaySession
-from uavrl.viewer.webserver import run_blocking
+from uavrl.viewer.webserver import check_listen_address, run_blocking
 
 
 def serve_play(
@@ -36,10 +36,17 @@ def serve_play(
     :class:`uavrl.viewer.session.PlaySession`. Prints one line per finished episode (outcome,
     interventions); ``record_path`` also writes the session as a recording (see
     :mod:`uavrl.viewer.recording`).
+
+    ``port``, ``host`` and ``record_path`` are checked before the session is built
+    (``ValueError`` naming the flag: a port outside [0, 65535], a host that cannot be listened
+    on, a recording path in a missing folder or naming a folder).
     """
+    check_listen_address(host, port)
+    if record_path is not None:
+        check_output_path(record_path, "record_path")
     torch.set_num_threads(1)  # tiny tensors: threads only add latency
     session = PlaySession(policy_spec, seed=seed, task=task, options=options)
-    recorder = Recorder(session, record_path) if record_path is not None else None
+    recorder = Recorder(session, record_path, "record_path") if record_path is not None else None
     session.on_episode = lambda record: print(f"episode {record}", flush=True)
     try:
         run_blocking(session, port, host, open_browser)

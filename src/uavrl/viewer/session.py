@@ -35,7 +35,7 @@ import numpy as np
 import torch
 
 from uavrl.core.hitl import HUMAN_AUTHORITY, blend
-from uavrl.viewer.protocol import REPLAY_MESSAGES, MessageError, play_messages
+from uavrl.viewer.protocol import REPLAY_MESSAGES, MessageError, check_rate_hz, play_messages
 from uavrl.viewer.tasks import UrbanPursuitTask, ViewerTask, make_task
 
 
@@ -341,7 +341,8 @@ class ReplaySession:
             raise ValueError("the recording holds no frames")
         self.recording = recording
         header = recording.header
-        self.rate_hz = float(header.get("rate_hz", header.get("agent_hz", 30.0)))
+        rate = header.get("rate_hz", header.get("agent_hz", 30.0))
+        self.rate_hz = check_rate_hz(rate, "the recording's rate_hz")
         self.schema = REPLAY_MESSAGES
         self.index = 0
         self.playing = True

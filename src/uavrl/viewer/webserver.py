@@ -10,8 +10,20 @@ WebSocket of :mod:`uavrl.viewer.protocol`; every other ``GET`` is a static file:
 ``static/`` and three.js from the ``three`` npm package (``node_modules/three/build``, installed
 by ``npm install`` in this folder; ``UAVRL_THREE_DIR`` overrides the folder). Only those files
 are served: a path that names anything else, climbs out with ``..`` or hides an encoded
-separator gets 404. The server binds 127.0.0.1 unless told otherwise and, bound to loopback,
-accepts WebSocket connections only from pages of its own origin (no cross-site control).
+separator gets 404. The server binds 127.0.0.1 unless told otherwise.
+
+Who may connect (:meth:`ServerHandle.check_request`). Every request must carry one ``Host``
+header that names this server: on loopback ``127.0.0.1``, ``localhost`` or ``[::1]`` with the
+served port; bound to another address (``--host 0.0.0.0``), an IP address, ``localhost`` or
+this machine's name, with the served port. A DNS name that an attacker points at this machine
+(DNS rebinding) is refused (403). A WebSocket handshake from a browser must come from a page
+of this very origin: its ``Origin`` must be ``http://`` + that ``Host`` (anything else,
+malformed or ``null``, is 403), so another site the user visits cannot fly or pause the
+vehicle. Off loopback, the server also makes a per-session token (:attr:`ServerHandle.token`)
+and prints the page's URL with it (``/?token=...``); the page and the socket are refused
+without it, so another machine's user needs the printed URL. Pages are served with a
+Content-Security-Policy that allows only this origin's scripts and styles and its own
+socket: no inline script, no other site.
 
 A tick task calls the session's ``tick()`` at its rate (``session.rate_hz``: urban pursuit's
 30 Hz and attitude tracking's 50 Hz agent rates, 10 steps/s for IoT collection) on the event
@@ -27,9 +39,15 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import hmac
+import ipaddress
 import logging
+import math
 import mimetypes
 import os
+import secrets
+import signal
+import socket
 import time
 import urllib.parse
 import webbrowser
@@ -48,6 +66,7 @@ from uavrl.viewer.protocol import (
     REPLAY_MESSAGES,
     WS_MAX_SIZE,
     MessageError,
+    check_rate_hz,
     encode,
     error_message,
     parse_message,
@@ -58,7 +77,72 @@ log = logging.getLogger("uavrl.viewer")
 VIEWER_DIR = Path(__file__).resolve().parent
 STATIC_DIR = VIEWER_DIR / "static"
 THREE_FILES = ("three.module.js", "three.core.js")
-_LOOPBACK = ("127.0.0.1", "localhost", "::1", "[::1]")
+_LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
+CONTENT_SECURITY_POLICY = (
+    "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
+    "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
+)
+"""Sent with every response: the page runs only this origin's script files (no inline script,
+no event-handler attributes), loads only its own styles and talks only to its own socket."""
+
+
+def is_loopback(host: str) -> bool:
+    """Whether ``host`` (a bind address or a Host header's name) is this machine's loopback."""
+    if host.lower() == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host.strip("[]")).is_loopback
+    except ValueError:
+        return False
+
+
+def split_authority(authority: str) -> tuple[str, int | None] | None:
+    """``(hostname, port)`` of a ``Host`` header or an origin's authority, lowercased, IPv6
+    without brackets, port ``None`` when absent; ``None`` if malformed."""
+    if authority.startswith("["):
+        end = authority.find("]")
+        if end < 0:
+            return None
+        name, rest = authority[1:end], authority[end + 1 :]
+        try:
+            ipaddress.IPv6Address(name)
+        except ValueError:
+            return None
+    else:
+        name, colon, port = authority.partition(":")
+        rest = colon + port
+        if not name or any(not (c.isascii() and (c.isalnum() or c in ".-")) for c in name):
+            return None
+    if not rest:
+        return name.lower(), None
+    digits = rest[1:]
+    if rest[0] != ":" or not digits.isascii() or not digits.isdigit() or len(digits) > 5:
+        return None
+    port = int(digits)
+    return (name.lower(), port) if port <= 65535 else None
+
+
+def check_listen_address(host: Any, port: Any) -> None:
+    """``ValueError`` naming ``--port``/``--host`` unless ``port`` is an integer in
+    [0, 65535] and ``host`` an address this process can listen on (resolved and bound once to
+    find out, before any slow setup)."""
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"--port must be an integer in [0, 65535] (0: a free one), got {port!r}")
+    if not isinstance(host, str) or not host.strip():
+        raise ValueError(f"--host must be a host name or an IP address, got {host!r}")
+    try:
+        infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (OSError, UnicodeError) as exc:
+        raise ValueError(f"--host {host}: not an address of this machine ({exc})") from None
+    family, kind, proto, _, address = infos[0]
+    try:
+        with socket.socket(family, kind, proto) as probe:
+            probe.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            probe.bind(address)
+    except OSError as exc:
+        raise ValueError(
+            f"--host {host} --port {port}: cannot listen there ({exc.strerror or exc})"
+        ) from None
 
 
 def three_dir() -> Path:
@@ -103,6 +187,8 @@ def _response(status: HTTPStatus, body: bytes, content_type: str) -> Response:
             ("Cache-Control", "no-store"),
             ("X-Content-Type-Options", "nosniff"),
             ("Referrer-Policy", "no-referrer"),
+            ("Content-Security-Policy", CONTENT_SECURITY_POLICY),
+            ("X-Frame-Options", "DENY"),
             ("Connection", "close"),
         ]
     )
@@ -113,6 +199,10 @@ def _not_found() -> Response:
     return _response(HTTPStatus.NOT_FOUND, b"404 not found\n", "text/plain; charset=utf-8")
 
 
+def _refuse(status: HTTPStatus, why: str) -> Response:
+    return _response(status, f"{status.value} {why}\n".encode(), "text/plain; charset=utf-8")
+
+
 @dataclass
 class ServerHandle:
     """A running viewer server (from :func:`start_server`)."""
@@ -120,11 +210,17 @@ class ServerHandle:
     session: Any
     host: str
     port: int = 0
+    token: str | None = None
+    """Off loopback, the secret the page URL and the socket must carry (``?token=``)."""
     clients: set[ServerConnection] = field(default_factory=set)
     rejected: int = 0
+    refused: int = 0
+    """HTTP requests and handshakes refused (bad Host, foreign Origin, missing token)."""
     ticks: int = 0
     """Ticks run (each one ``session.tick()``; a failing one counts in ``tick_errors``)."""
     tick_errors: int = 0
+    dropped: int = 0
+    """Messages from the session that could not be sent (not JSON: a NaN, say); logged."""
     early_ticks: int = 0
     _server: Any = None
     _task: asyncio.Task | None = None
@@ -132,13 +228,19 @@ class ServerHandle:
     _ticked: asyncio.Condition = field(default_factory=asyncio.Condition)
 
     @property
-    def url(self) -> str:
+    def base_url(self) -> str:
         host = f"[{self.host}]" if ":" in self.host else self.host
         return f"http://{host}:{self.port}/"
 
     @property
+    def url(self) -> str:
+        """The page's URL (with the token, off loopback)."""
+        return self.base_url + (f"?token={self.token}" if self.token else "")
+
+    @property
     def ws_url(self) -> str:
-        return self.url.replace("http://", "ws://") + "ws"
+        ws = self.base_url.replace("http://", "ws://", 1) + "ws"
+        return ws + (f"?token={self.token}" if self.token else "")
 
     async def wait_ticks(self, count: int = 1) -> int:
         """Wait until ``count`` more ticks have run (ticked or failed); return ``ticks``. Lets a
@@ -157,24 +259,63 @@ class ServerHandle:
         await self._server.wait_closed()
 
     # -------------------------------------------------------------- HTTP
-    def _allowed_origin(self, request: Request) -> bool:
-        if self.host not in _LOOPBACK:
+    def _known_host(self, name: str) -> bool:
+        if is_loopback(self.host):
+            return name in _LOOPBACK_NAMES
+        if name == "localhost" or name == self.host.lower():
             return True
-        host = request.headers.get("Host", "")
-        hostname = host.rsplit(":", 1)[0] if not host.startswith("[") else host.split("]")[0] + "]"
-        if hostname not in _LOOPBACK:
-            return False
-        origin = request.headers.get("Origin")
-        if origin is None:  # not a browser page (a script, a test client)
-            return True
-        parsed = urllib.parse.urlsplit(origin)
-        return parsed.hostname in ("127.0.0.1", "localhost", "::1") and parsed.port == self.port
+        try:
+            ipaddress.ip_address(name)
+            return True  # an address literal cannot be a rebound DNS name
+        except ValueError:
+            pass
+        return name in {socket.gethostname().lower(), socket.getfqdn().lower()}
+
+    def check_request(self, request: Request, path: str, query: str) -> Response | None:
+        """The refusal for ``request`` (400 or 403 with the reason), or ``None`` to serve it:
+        see the module docstring."""
+        hosts = request.headers.get_all("Host")
+        if len(hosts) != 1:
+            return _refuse(HTTPStatus.BAD_REQUEST, "one Host header needed")
+        authority = split_authority(hosts[0])
+        if authority is None:
+            return _refuse(HTTPStatus.BAD_REQUEST, "malformed Host header")
+        name, port = authority
+        if (port or 80) != self.port or not self._known_host(name):
+            return _refuse(HTTPStatus.FORBIDDEN, "unknown Host (this server's own name only)")
+        if path == "/ws":
+            origins = request.headers.get_all("Origin")
+            if len(origins) > 1:
+                return _refuse(HTTPStatus.FORBIDDEN, "several Origin headers")
+            if origins:  # a browser page: it must be this server's own
+                origin = origins[0]
+                scheme, sep, rest = origin.partition("://")
+                if scheme.lower() != "http" or not sep or split_authority(rest) != authority:
+                    return _refuse(HTTPStatus.FORBIDDEN, "forbidden origin")
+        if self.token is not None and path in ("/", "/index.html", "/ws"):
+            given = urllib.parse.parse_qs(query).get("token", [""])[-1]
+            if not hmac.compare_digest(given.encode(), self.token.encode()):
+                return _refuse(
+                    HTTPStatus.FORBIDDEN,
+                    "this viewer needs the token of the URL it printed (?token=...)",
+                )
+        return None
 
     def process_request(self, connection: ServerConnection, request: Request):
-        path = request.path.split("?", 1)[0]
+        try:
+            return self._process_request(request)
+        except Exception:  # never a 500 with a traceback for a strange request
+            log.warning("viewer: refused a malformed request", exc_info=True)
+            self.refused += 1
+            return _refuse(HTTPStatus.BAD_REQUEST, "malformed request")
+
+    def _process_request(self, request: Request):
+        path, _, query = request.path.partition("?")
+        refusal = self.check_request(request, path, query.partition("#")[0])
+        if refusal is not None:
+            self.refused += 1
+            return refusal
         if path == "/ws":
-            if not self._allowed_origin(request):
-                return _response(HTTPStatus.FORBIDDEN, b"forbidden origin\n", "text/plain")
             return None  # go on with the WebSocket handshake
         try:
             file = resolve_static(request.path)
@@ -196,6 +337,17 @@ class ServerHandle:
             ctype += "; charset=utf-8"
         return _response(HTTPStatus.OK, body, ctype)
 
+    def _encode(self, message: dict[str, Any]) -> str | None:
+        """``message`` as JSON text, or ``None`` (logged, counted) if it cannot be: a NaN or an
+        infinity in a frame must not take the tick loop or a client's greeting down."""
+        try:
+            return encode(message)
+        except (ValueError, TypeError) as exc:
+            self.dropped += 1
+            kind = message.get("type")
+            log.warning("viewer: dropped a %r message that is not JSON (%s)", kind, exc)
+            return None
+
     # -------------------------------------------------------------- WebSocket
     async def handler(self, ws: ServerConnection) -> None:
         default = PLAY_MESSAGES if self.session.message_types == "play" else REPLAY_MESSAGES
@@ -203,7 +355,8 @@ class ServerHandle:
         self.clients.add(ws)
         try:
             for message in self.session.greeting():
-                await ws.send(encode(message))
+                if (text := self._encode(message)) is not None:
+                    await ws.send(text)
             async for raw in ws:
                 now = time.time()
                 try:
@@ -215,7 +368,8 @@ class ServerHandle:
                     self.rejected += 1
                     replies = [error_message(exc)]
                 for reply in replies:
-                    await ws.send(encode(reply))
+                    if (text := self._encode(reply)) is not None:
+                        await ws.send(text)
         except ConnectionClosed:
             pass
         finally:
@@ -236,8 +390,8 @@ class ServerHandle:
                 log.exception("viewer tick failed")
                 messages = []
             for message in messages:
-                if self.clients:
-                    broadcast(self.clients, encode(message))
+                if self.clients and (text := self._encode(message)) is not None:
+                    broadcast(self.clients, text)
             async with self._ticked:
                 self._ticked.notify_all()
             next_time += period
@@ -269,23 +423,50 @@ class ServerHandle:
 
 
 async def start_server(
-    session: Any, port: int = 0, host: str = "127.0.0.1", run_ticks: bool = True
+    session: Any,
+    port: int = 0,
+    host: str = "127.0.0.1",
+    run_ticks: bool = True,
+    token: str | bool | None = None,
 ) -> ServerHandle:
     """Start serving ``session`` (a PlaySession or ReplaySession); ``port=0`` picks a free one.
 
     With ``run_ticks=False`` nothing advances the session by itself (tests call ``tick``).
+    ``token``: ``None`` makes one off loopback only; ``True`` always; a string is the token.
+    ``ValueError`` for a rate that is not a positive finite number, a port outside
+    [0, 65535] or an address that cannot be listened on.
     """
-    handle = ServerHandle(session=session, host=host)
-    handle._server = await serve(
-        handle.handler,
-        host,
-        port,
-        process_request=handle.process_request,
-        max_size=WS_MAX_SIZE,
-        max_queue=16,
-        ping_interval=20,
-        server_header="uavrl-viewer",
+    rate = getattr(session, "rate_hz", None)
+    if (
+        isinstance(rate, bool)
+        or not isinstance(rate, int | float)
+        or not (math.isfinite(rate) and rate > 0)
+    ):
+        raise ValueError(f"the session's rate_hz must be a positive finite number, got {rate!r}")
+    if isinstance(port, bool) or not isinstance(port, int) or not 0 <= port <= 65535:
+        raise ValueError(f"--port must be an integer in [0, 65535] (0: a free one), got {port!r}")
+    if token is None:
+        token = not is_loopback(host)
+    handle = ServerHandle(
+        session=session,
+        host=host,
+        token=secrets.token_urlsafe(24) if token is True else (token or None),
     )
+    try:
+        handle._server = await serve(
+            handle.handler,
+            host,
+            port,
+            process_request=handle.process_request,
+            max_size=WS_MAX_SIZE,
+            max_queue=16,
+            ping_interval=20,
+            server_header="uavrl-viewer",
+        )
+    except OSError as exc:  # address in use, not this machine's, no permission, no such name
+        raise ValueError(
+            f"--host {host} --port {port}: cannot listen there ({exc.strerror or exc})"
+        ) from None
     handle.port = handle._server.sockets[0].getsockname()[1]
     if run_ticks:
         handle._task = asyncio.create_task(handle.run_ticks())
@@ -293,18 +474,40 @@ async def start_server(
 
 
 def run_blocking(session: Any, port: int, host: str = "127.0.0.1", open_browser: bool = False):
-    """Serve ``session`` until Ctrl-C, printing the address (and opening it when asked)."""
+    """Serve ``session`` until Ctrl-C, SIGTERM or SIGHUP, printing the page's address (with its
+    token off loopback) and opening it when asked.
+
+    ``ValueError`` (exit status 2 from the CLI) for a port outside [0, 65535], a host that
+    cannot be listened on or a session rate outside (0, MAX_RATE_HZ]."""
+    check_rate_hz(session.rate_hz, "the session's rate_hz")
+    check_listen_address(host, port)
     if not (three_dir() / "three.module.js").is_file():
         raise SystemExit(missing_three_message())
 
     async def main() -> None:
         handle = await start_server(session, port=port, host=host)
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        handled = []
+        for sig in (getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None)):
+            if sig is not None and signal.getsignal(sig) is not signal.SIG_IGN:
+                with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
+                    loop.add_signal_handler(sig, stop.set)
+                    handled.append(sig)
         print(f"uavrl viewer: {handle.url}  (Ctrl-C to stop)", flush=True)
+        if handle.token:
+            print(
+                "  (off loopback: the page and its socket need this URL's token; replace the "
+                "address with one of this machine's that the browser can reach)",
+                flush=True,
+            )
         if open_browser:
             webbrowser.open(handle.url)
         try:
-            await asyncio.Event().wait()
+            await stop.wait()  # a stop signal; Ctrl-C cancels this
         finally:
+            for sig in handled:
+                loop.remove_signal_handler(sig)
             await handle.close()
 
     with contextlib.suppress(KeyboardInterrupt):

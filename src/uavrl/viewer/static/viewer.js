@@ -10,9 +10,17 @@
 // +y up, -z north. The same proper rotation M maps the body FRD axes of the vehicle models
 // (forward -> -z, right -> +x, down -> -y), so a NED quaternion (w, x, y, z) becomes three's
 // (x', y', z', w') = (y, -z, -x, w).
-import * as THREE from "three";
+// Server-provided text (a recording's header, a frame's fields) reaches the page only through
+// textContent (see cell() below), never as HTML; the page's Content-Security-Policy allows no
+// inline script either.
+import * as THREE from "/vendor/three/three.module.js";
 
 const $ = (id) => document.getElementById(id);
+// A HUD value: text, or a list of text and tagged parts ({ cls, text }: drawn as a span of
+// that class, its text as text). Classes come from this file only, never from the server.
+const tag = (cls, text) => ({ cls, text: String(text) });
+// The token of the page's URL (a server off loopback needs it on the socket too).
+const TOKEN = new URLSearchParams(location.search).get("token");
 const ned = (v) => new THREE.Vector3(v[1], -v[2], -v[0]);
 const nedQuat = (q) => new THREE.Quaternion(q[2], -q[3], -q[1], q[0]);
 const DEG = 180 / Math.PI;
@@ -436,7 +444,7 @@ function attitudeView() {
       const ref = state.sceneData ? state.sceneData.airspeed_reference : null;
       const ePitch = (f.pitch_command ?? 0) - pitch;
       const eYaw = wrap((f.yaw_command ?? 0) - yaw);
-      const env = f.violation ? `<span class="warn">outside</span>` : `<span class="ok">inside</span>`;
+      const env = f.violation ? tag("warn", "outside") : tag("ok", "inside");
       return [
         ["aircraft", `${h.aircraft || "?"} · ${f.change || h.change || ""}`],
         ["airspeed", `${fmt(f.airspeed)} m/s (ref ${fmt(ref)})`],
@@ -447,7 +455,7 @@ function attitudeView() {
         ["alpha / beta", `${deg(f.alpha)}° / ${deg(f.beta)}°`],
         ["elev / ail / rud", `${deg(a[0])} ${deg(a[1])} ${deg(a[2])}°`],
         ["throttle", `${fmt(100 * a[3], 0)} %`],
-        ["envelope", `${env} · ${f.violations ?? 0} steps`],
+        ["envelope", [env, ` · ${f.violations ?? 0} steps`]],
       ];
     },
     camera(chase, camGoal, lookGoal) {
@@ -584,7 +592,7 @@ function iotView() {
       return [
         ["layout", `${(state.sceneData && state.sceneData.layout) || h.layout || "?"}`],
         ["flight time", `${fmt(f.flight_time, 0)} / ${fmt(h.max_flight_time, 0)} s`],
-        ["energy", low ? `<span class="warn">${energy}</span>` : energy],
+        ["energy", low ? [tag("warn", energy)] : energy],
         ["data collected", `${fmt(100 * (f.data_fraction || 0))} %`],
         ["devices emptied", `${done} / ${(f.remaining_fraction || []).length}`],
         ["speed", `${fmt(f.speed)} m/s`],
@@ -829,16 +837,16 @@ function runwayView() {
       const side = y > 0.05 ? "right" : y < -0.05 ? "left" : "";
       const sink = `${fmt(f.sink_rate)} m/s`;
       const hot = lim.sink !== undefined && f.sink_rate > lim.sink && f.gear_height < 10;
-      const env = f.violation ? `<span class="warn">outside</span>` : `<span class="ok">inside</span>`;
+      const env = f.violation ? tag("warn", "outside") : tag("ok", "inside");
       const td = f.last_touchdown;
-      const tdText = td ? `<span class="${td.success ? "ok" : "warn"}">${td.success ? "✓" : "✗"}</span> ` +
-        `y ${fmt(td.y)} m · sink ${fmt(td.sink_rate)} · hdg ${fmt(td.heading_error_deg)}° · ` +
-        `${fmt(td.x, 0)} m` : "–";
+      const tdText = td ? [tag(td.success ? "ok" : "warn", td.success ? "✓" : "✗"),
+        ` y ${fmt(td.y)} m · sink ${fmt(td.sink_rate)} · hdg ${fmt(td.heading_error_deg)}° · ` +
+        `${fmt(td.x, 0)} m`] : "–";
       return [
         ["aircraft", `${h.aircraft || sc.aircraft || "?"} · case ${f.case ?? sc.case ?? "?"}`],
         ["height (gear)", `${fmt(f.gear_height)} m`],
         ["airspeed", `${fmt(f.airspeed)} m/s`],
-        ["sink rate", hot ? `<span class="warn">${sink}</span>` : sink],
+        ["sink rate", hot ? [tag("warn", sink)] : sink],
         ["lateral offset", `${fmt(Math.abs(y))} m ${side}`],
         ["glide path dev", `${f.glide_deviation > 0 ? "+" : ""}${fmt(f.glide_deviation)} m`],
         ["to threshold", x < 0 ? `${fmt(-x, 0)} m` : `${fmt(x, 0)} m past`],
@@ -846,7 +854,7 @@ function runwayView() {
         ["pitch / roll", `${deg(pitch)}° / ${deg(roll)}°`],
         ["elev / ail / rud", `${deg(a[0])} ${deg(a[1])} ${deg(a[2])}°`],
         ["throttle", `${fmt(100 * a[3], 0)} %`],
-        ["envelope", `${env} · ${f.violations ?? 0} steps`],
+        ["envelope", [env, ` · ${f.violations ?? 0} steps`]],
         ["last touchdown", tdText],
       ];
     },
@@ -945,6 +953,27 @@ function setFrame(f) {
   if (state.mode === "replay" && f.replay) updateReplay(f.replay);
 }
 
+// One HUD cell as DOM: a span whose text parts are text nodes (never parsed as HTML).
+function cell(value, cls, label) {
+  const span = document.createElement("span");
+  if (cls) {
+    span.className = cls;
+    span.textContent = String(label);
+    return span;
+  }
+  for (const part of Array.isArray(value) ? value : [value]) {
+    if (part && typeof part === "object") {
+      const inner = document.createElement("span");
+      inner.className = part.cls;
+      inner.textContent = part.text;
+      span.append(inner);
+    } else {
+      span.append(String(part ?? ""));
+    }
+  }
+  return span;
+}
+
 function updateHud(f) {
   const h = state.hello || {};
   const s = f.stats || {};
@@ -953,7 +982,7 @@ function updateHud(f) {
   const bad = (s.episodes ?? 0) - good - (s.reset ?? 0);
   const rows = [
     ["mode", `${state.mode || "?"} · ${h.policy || ""}`],
-    ["control", `<span class="${f.control}">${f.control}</span>`],
+    ["control", [tag(f.control === "human" ? "human" : "agent", f.control)]],
     ["episode", `${f.episode} · t ${fmt(f.time)} s`],
     ...view.hud(f),
     ["interventions", `${iv.count} · ${fmt(iv.duration)} s`],
@@ -961,9 +990,12 @@ function updateHud(f) {
     ["episodes", `${s.episodes ?? 0} (✓${good} ✗${bad})`],
     ["stream", `${state.fpsReceived} frames/s · render ${state.renderFps} fps at ${state.pixelRatio.toFixed(2)}x`],
   ];
-  $("hud").innerHTML = rows
-    .map(([k, v]) => `<div class="row"><span class="k">${k}</span><span>${v}</span></div>`)
-    .join("");
+  $("hud").replaceChildren(...rows.map(([k, v]) => {
+    const row = document.createElement("div");
+    row.className = "row";
+    row.append(cell(v, "k", k), cell(v));
+    return row;
+  }));
   const banner = $("banner");
   const rate = h.rate_hz || h.agent_hz || 30;
   if (f.paused) {
@@ -975,7 +1007,7 @@ function updateHud(f) {
     const ok = f.outcome === view.good;
     banner.style.background = ok ? "rgba(35,134,54,0.85)"
       : f.outcome === "reset" ? "rgba(80,80,80,0.85)" : "rgba(200,40,40,0.85)";
-    banner.textContent = f.outcome.replaceAll("_", " ");
+    banner.textContent = String(f.outcome).replaceAll("_", " ");
   } else {
     banner.style.display = "none";
   }
@@ -1018,7 +1050,8 @@ function onHello(msg) {
 }
 
 function connect() {
-  ws = new WebSocket(`ws://${location.host}/ws`);
+  const query = TOKEN ? `?token=${encodeURIComponent(TOKEN)}` : "";
+  ws = new WebSocket(`ws://${location.host}/ws${query}`);
   ws.onopen = () => { state.connected = true; $("status").textContent = "connected"; };
   ws.onclose = () => {
     state.connected = false;
@@ -1026,13 +1059,19 @@ function connect() {
     setTimeout(connect, 1000);
   };
   ws.onmessage = (event) => {
-    const msg = JSON.parse(event.data);
-    if (msg.type === "frame") setFrame(msg);
-    else if (msg.type === "scene") setScene(msg);
-    else if (msg.type === "hello") onHello(msg);
-    else if (msg.type === "error") {
-      state.errors.push(msg);
-      console.warn("server rejected a message:", msg);
+    let msg;
+    try {
+      msg = JSON.parse(event.data);
+      if (msg.type === "frame") setFrame(msg);
+      else if (msg.type === "scene") setScene(msg);
+      else if (msg.type === "hello") onHello(msg);
+      else if (msg.type === "error") {
+        state.errors.push(msg);
+        console.warn("server rejected a message:", msg);
+      }
+    } catch (err) { // a malformed message (a damaged recording): skip it, keep the page
+      state.badMessages = (state.badMessages || 0) + 1;
+      console.warn("could not show a server message:", err);
     }
   };
 }
