@@ -21,7 +21,9 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import os
+import shlex
 import sys
 import time
 from pathlib import Path
@@ -139,6 +141,96 @@ def _name_flag(task: TaskSpec, message: str) -> str:
     return message
 
 
+# ---------------------------------------------------------------------- checks
+MAX_NUM_ENVS = 1 << 20
+"""Largest ``--num-envs`` accepted (about a million sub-envs; more is a typo, not a run)."""
+MAX_THREADS = 256
+MAX_BENCH_SECONDS = 24 * 3600.0
+"""``bench --seconds`` is in ``(0, MAX_BENCH_SECONDS]``."""
+
+
+def json_text(payload: Any) -> str:
+    """``payload`` as strict JSON: NaN and +/-inf (not JSON; ``json.dumps`` would print a bare
+    ``NaN``) become ``null``, so every JSON the CLI prints or writes parses anywhere."""
+    return json.dumps(_finite_or_none(payload), allow_nan=False)
+
+
+def _finite_or_none(value: Any) -> Any:
+    if isinstance(value, float):
+        return value if math.isfinite(value) else None
+    if isinstance(value, dict):
+        return {k: _finite_or_none(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_finite_or_none(v) for v in value]
+    return value
+
+
+def _check_int_range(value: int, flag: str, low: int, high: int) -> int:
+    if not low <= value <= high:
+        raise UsageError(f"{flag} must be in [{low}, {high}], got {value}")
+    return value
+
+
+def _check_device(device: str) -> str:
+    """``--device`` resolved now (``ValueError`` naming the flag: no such device, or CUDA
+    asked for on a machine without it), before any long work."""
+    from uavrl.core.env import resolve_device
+
+    try:
+        resolve_device(device)
+    except ValueError as exc:
+        raise UsageError(f"--device: {exc}") from None
+    return device
+
+
+def _check_writable_dir(path: str | Path, flag: str) -> Path:
+    """Create folder ``path`` (and its parents) and write and remove a probe file in it, so
+    an output that cannot be written fails before the work whose results it would hold."""
+    if str(path).strip() == "":
+        raise UsageError(f"{flag} is empty; give a folder")
+    folder = Path(path)
+    probe = folder / f".uavrl-write-probe-{os.getpid()}"
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        probe.write_bytes(b"")
+        probe.unlink()
+    except (OSError, ValueError) as exc:  # ValueError: an embedded NUL byte
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise UsageError(f"{flag} {str(path)!r} cannot be written: {reason}") from None
+    return folder
+
+
+def _check_writable_file(path: str | Path, flag: str) -> Path:
+    """Like :func:`_check_writable_dir` for a file: its folder is created and the file
+    itself opened for appending (and removed again if it did not exist)."""
+    if str(path).strip() == "":
+        raise UsageError(f"{flag} is empty; give a file name")
+    file = Path(path)
+    if file.is_dir():
+        raise UsageError(f"{flag} {str(path)!r} is a folder; give a file name")
+    _check_writable_dir(file.parent, flag)
+    existed = file.exists()
+    try:
+        with open(file, "ab"):
+            pass
+        if not existed:
+            file.unlink()
+    except (OSError, ValueError) as exc:
+        reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else str(exc)
+        raise UsageError(f"{flag} {str(path)!r} cannot be written: {reason}") from None
+    return file
+
+
+def _policy_specs(raw: str, flag: str = "--policy") -> list[str]:
+    """``a,b`` -> ``["a", "b"]``; an empty list or an empty item (``a,,b``) is refused."""
+    specs = [s.strip() for s in raw.split(",")]
+    if not any(specs):
+        raise UsageError(f"{flag} names no policy")
+    if not all(specs):
+        raise UsageError(f"{flag} {raw!r} has an empty item; separate policies by one comma")
+    return specs
+
+
 # ---------------------------------------------------------------------- commands
 def cmd_train(args: argparse.Namespace) -> int:
     from uavrl.algos import ALGORITHMS
@@ -155,22 +247,28 @@ def cmd_train(args: argparse.Namespace) -> int:
         return 0
     overrides: dict[str, Any] = dict(_pairs(args.set, "--set"))
     if args.steps is not None:
+        if args.steps < 1:
+            raise UsageError(f"--steps must be >= 1, got {args.steps}")
         overrides["steps"] = args.steps
     if args.seed is not None:
         try:
             overrides["seed"] = check_training_seed(args.seed)
         except ValueError as exc:
-            raise UsageError(str(exc)) from None
-    if args.num_envs < 1:
-        raise UsageError(f"--num-envs must be >= 1, got {args.num_envs}")
-    if args.threads < 1:
-        raise UsageError(f"--threads must be >= 1, got {args.threads}")
+            raise UsageError(f"--seed: {exc}") from None
+    _check_int_range(args.num_envs, "--num-envs", 1, MAX_NUM_ENVS)
+    _check_int_range(args.threads, "--threads", 1, MAX_THREADS)
+    _check_device(args.device)
     config = build_algo_config(recipe.algorithm, args.preset or recipe.preset, overrides)
+    resume = None
+    if args.resume is not None:
+        resume, config = _resume_config(args, task, recipe, config)
     env_kwargs = {
         **recipe.env_kwargs,
         **_task_options(args, task, "train"),
         **_env_overrides(args.env_set, task),
     }
+    out = Path(args.out or f"runs/{task.name}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
+    _check_writable_dir(out, "--out")
     import torch
 
     # Small networks and per-env-step updates: one thread is faster than two on 2 cores.
@@ -179,16 +277,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     extra = {}
     if args.demonstrator is not None:
         extra["demonstrator"] = _demonstrator(args, task, recipe.algorithm, env_kwargs)
-    out = Path(args.out or f"runs/{task.name}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
-    out.mkdir(parents=True, exist_ok=True)
-    command = "uavrl " + " ".join(sys.argv[1:]) if sys.argv[0].endswith("uavrl") else None
-    (out / "command.txt").write_text((command or "uavrl train (called from Python)") + "\n")
+    _append_command(out, getattr(args, "argv", None))
     result = ALGORITHMS[recipe.algorithm].train(
         env,
         config,
         out_dir=out,
         progress=not args.no_progress,
-        resume_from=args.resume,
+        resume_from=resume,
         env_id=task.env_id,
         env_kwargs=env_kwargs,
         **extra,
@@ -201,6 +296,98 @@ def cmd_train(args: argparse.Namespace) -> int:
     return 0
 
 
+def _append_command(out: Path, argv: list[str] | None) -> None:
+    """One line per invocation in ``out/command.txt``: the UTC time and the command (a run
+    folder is append-only history; a resume adds its line below the first run's)."""
+    stamp = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    command = "uavrl " + shlex.join(argv) if argv is not None else "uavrl train (from Python)"
+    with open(out / "command.txt", "a", encoding="utf-8", errors="backslashreplace") as handle:
+        handle.write(f"{stamp}  {command}\n")
+
+
+def _resume_location(spec: str) -> Path:
+    """The checkpoint directory of ``--resume SPEC`` (a checkpoint directory or a run folder
+    with ``checkpoint/``), after removing the temporaries a killed save left beside it."""
+    from uavrl.algos.checkpoint import CONFIG_FILE, TRAIN_STATE_FILE, recover_checkpoint
+    from uavrl.algos.training import CHECKPOINT_DIR
+
+    if not spec.strip():
+        raise UsageError("--resume is empty; give a run folder or checkpoint directory")
+    if spec.startswith("shipped:"):
+        raise UsageError(
+            f"--resume {spec!r}: a shipped policy holds weights only, no training state to "
+            "resume; resume a run folder or checkpoint directory of your own"
+        )
+    path = Path(spec)
+    if not path.exists():
+        raise UsageError(f"--resume {spec!r}: no such run folder or checkpoint directory")
+    if not path.is_dir():
+        raise UsageError(f"--resume {spec!r} is a file, not a run folder or checkpoint directory")
+    if not (path / CONFIG_FILE).is_file():
+        recover_checkpoint(path / CHECKPOINT_DIR)
+        if (path / CHECKPOINT_DIR).is_dir():
+            path = path / CHECKPOINT_DIR
+    else:
+        recover_checkpoint(path)
+    if not (path / CONFIG_FILE).is_file():
+        raise UsageError(
+            f"--resume {spec!r}: {path} has no {CONFIG_FILE} (not a checkpoint directory, nor "
+            f"a run folder with {CHECKPOINT_DIR}/)"
+        )
+    if not (path / TRAIN_STATE_FILE).is_file():
+        raise UsageError(
+            f"--resume {spec!r}: {path} has no {TRAIN_STATE_FILE}; a weights-only checkpoint "
+            "(a snapshot, a shipped policy) cannot be resumed"
+        )
+    return path
+
+
+def _resume_config(args: argparse.Namespace, task: TaskSpec, recipe, config: Any):
+    """``(checkpoint directory, config)`` of ``train --resume``.
+
+    Without ``--preset``, ``--set`` or ``--seed`` the run continues with the checkpoint's own
+    config (only ``--steps`` changes); with them, a config that differs from the
+    checkpoint's in any field other than ``steps`` is refused unless
+    ``--allow-config-change``. ``steps`` must be above the checkpoint's step (else the run
+    would train nothing and rewrite the checkpoint)."""
+    from uavrl.algos.checkpoint import CheckpointError, load_checkpoint_metadata, load_config
+    from uavrl.core.config import config_to_dict
+
+    path = _resume_location(args.resume)
+    try:
+        meta = load_checkpoint_metadata(path)
+        if meta["algo"] != recipe.algorithm:
+            raise CheckpointError(
+                f"it is a {meta['algo']} checkpoint; this run trains {recipe.algorithm}"
+            )
+        if meta.get("env_id") not in (None, task.env_id):
+            raise CheckpointError(f"it was trained on {meta['env_id']}, not {task.env_id}")
+        saved = load_config(path)
+    except (ValueError, OSError) as exc:
+        raise UsageError(f"--resume {args.resume!r}: {exc}") from None
+    if not (args.preset or args.set or args.seed is not None):
+        config = dataclasses.replace(saved, steps=config.steps if args.steps else saved.steps)
+    else:
+        now = json.loads(json.dumps(config_to_dict(config)))
+        before = json.loads(json.dumps(config_to_dict(saved)))
+        changed = [k for k in sorted(set(now) | set(before)) if k != "steps"
+                   and now.get(k) != before.get(k)]  # fmt: skip
+        if changed and not args.allow_config_change:
+            details = ", ".join(f"{k}: {before.get(k)!r} -> {now.get(k)!r}" for k in changed)
+            raise UsageError(
+                f"--resume {args.resume!r}: the config differs from the checkpoint's ({details})"
+                "; resume without --preset/--set/--seed to keep it, or pass "
+                "--allow-config-change to train on with the new one"
+            )
+    step = int(meta.get("step", 0))
+    if config.steps <= step:
+        raise UsageError(
+            f"--steps: the checkpoint {path} is at step {step}; resuming needs --steps above "
+            f"it (got {config.steps}), else nothing would be trained"
+        )
+    return path, config
+
+
 def _demonstrator(args: argparse.Namespace, task: TaskSpec, algorithm: str, env_kwargs: dict):
     """``--demonstrator NAME``: a baseline of the task flies the warm-up steps and labels the
     transitions with its actions."""
@@ -209,7 +396,7 @@ def _demonstrator(args: argparse.Namespace, task: TaskSpec, algorithm: str, env_
 
     if algorithm not in ("ddpg", "td3", "sac"):
         raise UsageError(f"--demonstrator needs an off-policy algorithm, not {algorithm}")
-    if not 0.0 <= args.demonstrator_noise <= 1.0:
+    if not 0.0 <= args.demonstrator_noise <= 1.0:  # NaN fails too
         raise UsageError(f"--demonstrator-noise must be in [0, 1], got {args.demonstrator_noise}")
     policy = resolve_policy(args.demonstrator, task.name, args.device, env_kwargs=env_kwargs)
     return Demonstrator(policy.policy, args.demonstrator_noise)
@@ -221,9 +408,10 @@ def cmd_eval(args: argparse.Namespace) -> int:
     task = get_task(args.task)
     protocol = task.evaluation_protocol()
     config = protocol.config_from_args(args)
-    specs = [s.strip() for s in args.policy.split(",") if s.strip()]
-    if not specs:
-        raise UsageError("--policy names no policy")
+    specs = _policy_specs(args.policy)
+    _check_device(args.device)
+    if args.out is not None:
+        _check_writable_dir(args.out, "--out")
     results = run_evaluation(protocol, task.name, specs, config, args.device, not args.json)
     if args.out:
         report = protocol.write_report(results, config, Path(args.out))
@@ -231,7 +419,7 @@ def cmd_eval(args: argparse.Namespace) -> int:
         payload = protocol.to_json(results, config)
         if len(results) == 1:  # one method: its numbers at the top level too
             payload = {**next(iter(payload["methods"].values())), **payload}
-        print(json.dumps(payload))
+        print(json_text(payload))
     else:
         print(protocol.markdown(results, config))
         if args.out:
@@ -245,16 +433,22 @@ def cmd_bench(args: argparse.Namespace) -> int:
     if args.what != "env":
         raise UsageError(f"unknown benchmark {args.what!r}; known: env")
     task = get_task(args.task)
-    if args.num_envs < 1:
-        raise UsageError(f"--num-envs must be >= 1, got {args.num_envs}")
-    if args.seconds <= 0:
-        raise UsageError(f"--seconds must be > 0, got {args.seconds}")
+    _check_int_range(args.num_envs, "--num-envs", 1, MAX_NUM_ENVS)
+    if not (math.isfinite(args.seconds) and 0 < args.seconds <= MAX_BENCH_SECONDS):
+        raise UsageError(
+            f"--seconds must be a finite number in (0, {MAX_BENCH_SECONDS:g}], got {args.seconds}"
+        )
+    _check_device(args.device)
     overrides = _env_overrides(args.env_set, task)
+    if args.out is not None:
+        _check_writable_file(args.out, "--out")
     result = measure_env_throughput(
         task.name, args.num_envs, args.seconds, args.device, **overrides
     )
+    if args.out is not None:
+        Path(args.out).write_text(json_text(result.as_dict()) + "\n", encoding="utf-8")
     if args.json:
-        print(json.dumps(result.as_dict()))
+        print(json_text(result.as_dict()))
     else:
         print(
             f"{result.task}: {result.num_envs} envs, {result.steps_per_second:,.0f} agent "
@@ -298,12 +492,20 @@ def cmd_score(args: argparse.Namespace) -> int:
         raise UsageError(f"task {task.name} has no score")
     if args.episodes < 1:
         raise UsageError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.out is not None and not args.out.strip():
+        raise UsageError("--out is empty; give a folder")
     out = args.out or f"runs/score-{args.what}"
-    resolved = resolve_policy(args.controller, task.name, env_kwargs=None)
+    if not args.controller.strip():
+        raise UsageError("--controller is empty; give pid, shipped:NAME or a checkpoint path")
+    _check_writable_dir(out, "--out")
+    try:
+        resolved = resolve_policy(args.controller, task.name, env_kwargs=None)
+    except ValueError as exc:
+        raise UsageError(f"--controller: {exc}") from None
     extra = {"online": True} if args.online else {}
     payload = protocol.score(resolved, args.episodes, args.change, out, **extra)
     if args.json:
-        print(json.dumps(payload))
+        print(json_text(payload))
         return 0
     print(f"{args.what} score of {args.controller}{' online' if args.online else ''} "
           f"({args.change or 'nominal'}, {args.episodes} episodes)")  # fmt: skip
@@ -362,9 +564,16 @@ def cmd_replay(args: argparse.Namespace) -> int:
 def cmd_trim(args: argparse.Namespace) -> int:
     from uavrl.physics.trim import trim_report
 
-    report = trim_report(args.aircraft, args.airspeed)
+    if not args.aircraft.strip():
+        raise UsageError("--aircraft is empty; give aerosonde, uav30 or a YAML path")
+    try:
+        report = trim_report(args.aircraft, args.airspeed)
+    except (ValueError, OSError) as exc:
+        message = str(exc)
+        flag = "--airspeed" if message.startswith("airspeed") else "--aircraft"
+        raise UsageError(f"{flag}: {message}") from None
     if args.json:
-        print(json.dumps(report))
+        print(json_text(report))
         return 0
     print(f"{args.aircraft} trimmed straight and level at {args.airspeed:g} m/s")
     for key in ("alpha", "elevator", "aileron", "rudder"):
@@ -423,7 +632,17 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument("--steps", type=int, default=None, help="total env steps (transitions)")
     common.add_argument("--seed", type=int, default=None, help="training seed, 0 <= seed < 1000000")
     common.add_argument("--out", default=None, help="run folder (default runs/<task>-<algo>-...)")
-    common.add_argument("--resume", default=None, help="checkpoint directory to resume from")
+    common.add_argument(
+        "--resume",
+        default=None,
+        help="run folder or checkpoint directory to resume from (its config unless --preset/"
+        "--set/--seed are given; --steps must be above its step)",
+    )
+    common.add_argument(
+        "--allow-config-change",
+        action="store_true",
+        help="--resume with a --preset/--set/--seed config that differs from the checkpoint's",
+    )
     common.add_argument(
         "--set", action="append", metavar="NAME=VALUE", help="override a config field"
     )
@@ -469,7 +688,9 @@ def build_parser() -> argparse.ArgumentParser:
         help="PATH | shipped:NAME | a baseline of the task; comma-separated for several",
     )
     common.add_argument("--out", default=None, help="write report.md, CSV and PNG here")
-    common.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    common.add_argument(
+        "--json", action="store_true", help="one JSON object on stdout (NaN/inf as null)"
+    )
     common.add_argument("--device", default="cpu")
 
     ev = sub.add_parser("eval", help="run a task's evaluation protocol")
@@ -488,7 +709,10 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--task", default="urban-pursuit", help=", ".join(t.name for t in tasks))
     bench.add_argument("--num-envs", type=int, default=4096)
     bench.add_argument("--seconds", type=float, default=5.0)
-    bench.add_argument("--json", action="store_true")
+    bench.add_argument(
+        "--json", action="store_true", help="one JSON object on stdout (NaN/inf as null)"
+    )
+    bench.add_argument("--out", default=None, help="also write the JSON result to this file")
     bench.add_argument("--device", default="cpu")
     bench.add_argument(
         "--env-set",
@@ -565,13 +789,17 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(argv)
+    args.argv = argv
     try:
         return args.func(args)
     except ValueError as exc:
         # UsageError from this module, and invalid values caught at a boundary deeper down
         # (configs, files, options, policy specs).
         parser.exit(2, f"uavrl: error: {exc}\n")
+    except MemoryError:
+        parser.exit(2, "uavrl: error: out of memory; try a smaller --num-envs or network\n")
     except KeyboardInterrupt:
         print("\ninterrupted; the last checkpoint (if any) is intact", file=sys.stderr)
         return 130

@@ -46,6 +46,11 @@ class CheckpointError(ValueError):
     """A checkpoint exists but cannot be used (corrupt file, wrong format, mismatched weights)."""
 
 
+class MissingCheckpointError(CheckpointError, FileNotFoundError):
+    """No checkpoint (or one of its files) where one was named: a ``FileNotFoundError`` that
+    is also a ``ValueError``, so the CLI reports it as a bad argument (exit status 2)."""
+
+
 def uavrl_version() -> str:
     try:
         return importlib.metadata.version("uavrl")
@@ -140,15 +145,76 @@ def _fsync_dir(directory: Path) -> None:
         os.close(fd)
 
 
+def recover_checkpoint(path: str | Path) -> list[Path]:
+    """Clean up after a :func:`save_checkpoint` that was killed: remove the half-written
+    ``.<name>.tmp-*`` siblings of checkpoint ``path``; if ``path`` itself is missing (a kill
+    between the two renames), rename the newest complete ``.<name>.old-*`` back to it, else
+    remove the ``.old-*`` leftovers. Returns the paths removed. Call it when a run starts or
+    resumes, never while another process may be saving into the same folder."""
+    path = Path(path)
+    parent = path.parent
+    if not parent.is_dir():
+        return []
+    removed = []
+    for tmp in parent.glob(f".{path.name}.tmp-*"):
+        shutil.rmtree(tmp, ignore_errors=True)
+        removed.append(tmp)
+    olds = sorted(parent.glob(f".{path.name}.old-*"), key=lambda p: p.stat().st_mtime)
+    if olds and not path.exists() and (olds[-1] / CONFIG_FILE).is_file():
+        os.replace(olds.pop(), path)
+    for old in olds:
+        shutil.rmtree(old, ignore_errors=True)
+        removed.append(old)
+    return removed
+
+
+def weight_shapes(path: str | Path) -> dict[str, tuple[int, ...]]:
+    """``{key: shape}`` of ``model.safetensors`` from its header alone (no tensor is read)."""
+    file = _checkpoint_file(path, WEIGHTS_FILE)
+    try:
+        with safetensors.safe_open(str(file), framework="pt") as handle:
+            return {k: tuple(handle.get_slice(k).get_shape()) for k in handle.keys()}
+    except Exception as err:  # safetensors raises its own error types for corrupt headers
+        raise CheckpointError(f"{file} is not a readable safetensors file: {err}") from err
+
+
+def check_config_fits_weights(build: Any, path: str | Path, source: Any = None) -> None:
+    """Build the modules of ``build() -> {name: module}`` on torch's ``meta`` device (shapes
+    only, no memory) and compare their tensors' shapes with the checkpoint's saved tensors;
+    :class:`CheckpointError` naming the mismatches, before the real modules are allocated.
+    A ``config.json`` whose network sizes disagree with ``model.safetensors`` (e.g. hidden
+    sizes of 10**6 edited in) is refused here instead of allocating gigabytes first."""
+    saved = weight_shapes(path)
+    try:
+        with torch.device("meta"):
+            modules = build()
+    except (RuntimeError, NotImplementedError, TypeError):
+        return  # a module that cannot be built on meta: load_modules still checks the shapes
+    wrong = []
+    for name, module in modules.items():
+        for key, value in module.state_dict().items():
+            flat = f"{name}.{key}"
+            if flat in saved and tuple(value.shape) != saved[flat]:
+                wrong.append(f"{flat}: weights {saved[flat]} vs config {tuple(value.shape)}")
+            elif flat not in saved:
+                wrong.append(f"{flat}: not in the weights (config {tuple(value.shape)})")
+    if wrong:
+        shown = "; ".join(wrong[:4]) + (f"; and {len(wrong) - 4} more" if len(wrong) > 4 else "")
+        raise CheckpointError(
+            f"the config in {source or path} does not match its weights ({shown}); "
+            f"{CONFIG_FILE} was edited or belongs to another checkpoint"
+        )
+
+
 def _checkpoint_file(path: str | Path, name: str) -> Path:
     path = Path(path)
     if not path.exists():
-        raise FileNotFoundError(f"checkpoint directory {path} does not exist")
+        raise MissingCheckpointError(f"checkpoint directory {path} does not exist")
     if not path.is_dir():
-        raise FileNotFoundError(f"checkpoint {path} is not a directory")
+        raise MissingCheckpointError(f"checkpoint {path} is not a directory")
     file = path / name
     if not file.is_file():
-        raise FileNotFoundError(f"checkpoint {path} has no {name}")
+        raise MissingCheckpointError(f"checkpoint {path} has no {name}")
     return file
 
 
@@ -253,7 +319,14 @@ def load_policy(path: str | Path, device: str | torch.device = "cpu") -> Any:
     config = load_config(path)
     _, module = _algorithm(metadata["algo"])
     shape = {"obs_shape": tuple(metadata["obs_shape"])} if "obs_shape" in metadata else {}
-    policy = module.make_policy(int(metadata["obs_dim"]), int(metadata["act_dim"]), config, **shape)
+
+    def build() -> Any:
+        return module.make_policy(
+            int(metadata["obs_dim"]), int(metadata["act_dim"]), config, **shape
+        )
+
+    check_config_fits_weights(lambda: build().modules(), path, Path(path) / CONFIG_FILE)
+    policy = build()
     load_modules(load_weights(path), policy.modules(), Path(path) / WEIGHTS_FILE)
     if not isinstance(policy, ActorPolicy):
         return policy.to(device)  # a hybrid-action policy (uavrl.algos.hppo.HybridPolicy)

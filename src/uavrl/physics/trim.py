@@ -61,7 +61,9 @@ __all__ = [
     "dynamic_modes",
     "euler_state_derivative",
     "linearize",
+    "trim_limit_violations",
     "trim_report",
+    "trimmable_airspeeds",
 ]
 
 _F64 = torch.float64
@@ -428,6 +430,72 @@ class TrimTable:
         return lerp(self.theta), lerp(self.phi), lerp(self.controls), lerp(self.alpha)
 
 
+def trim_limit_violations(params: FixedWingParams, trim: TrimResult, index: int = 0) -> list[str]:
+    """What makes ``trim[index]`` unflyable, one phrase each (empty: within the limits).
+
+    The limits: the angle of attack within the aero model's stall angle ``stall_alpha0``
+    (past it the stall blend is an extrapolation, not a flight condition), each control
+    surface within its deflection limit (``elevator_limit``, ``aileron_limit``,
+    ``rudder_limit``; :attr:`FixedWingParams.actuator_limits`) and the throttle in [0, 1].
+    """
+    out = []
+    alpha = float(trim.alpha[index])
+    if abs(alpha) > params.stall_alpha0:
+        out.append(
+            f"alpha {math.degrees(alpha):.1f} deg beyond the stall angle "
+            f"+/-{math.degrees(params.stall_alpha0):.1f} deg"
+        )
+    names = ("elevator", "aileron", "rudder", "throttle")
+    for name, value, (lo, hi) in zip(
+        names, trim.controls[index].tolist(), params.actuator_limits, strict=True
+    ):
+        if lo <= value <= hi:
+            continue
+        if name == "throttle":
+            out.append(f"throttle {value:.3f} outside [0, 1]")
+        else:
+            out.append(
+                f"{name} {math.degrees(value):.1f} deg beyond its limit "
+                f"+/-{math.degrees(hi):.1f} deg"
+            )
+    return out
+
+
+def trimmable_airspeeds(
+    params: FixedWingParams, lo: float = 1.0, hi: float = 100.0, step: float = 1.0
+) -> tuple[float, float] | None:
+    """``(slowest, fastest)`` airspeed (m/s) of the grid ``lo, lo + step, ..., hi`` at which
+    straight-and-level trim converges within the limits of :func:`trim_limit_violations`;
+    None if none does."""
+    speeds = torch.arange(lo, hi + step / 2, step, dtype=_F64)
+    limits = torch.tensor(params.actuator_limits, dtype=_F64)
+    oks = []
+    for chunk in speeds.split(25):  # batches of 25 solve faster than one large batch
+        trim = compute_trim(params, chunk)
+        oks.append(
+            trim.converged
+            & (trim.alpha.abs() <= params.stall_alpha0)
+            & ((trim.controls >= limits[:, 0]) & (trim.controls <= limits[:, 1])).all(-1)
+        )
+    ok = torch.cat(oks)
+    if not bool(ok.any()):
+        return None
+    good = speeds[ok]
+    return float(good.min()), float(good.max())
+
+
+_TRIMMABLE: dict[str, tuple[float, float] | None] = {}
+
+
+def _trimmable_text(aircraft: str, params: FixedWingParams) -> str:
+    if aircraft not in _TRIMMABLE:
+        _TRIMMABLE[aircraft] = trimmable_airspeeds(params)
+    span = _TRIMMABLE[aircraft]
+    if span is None:
+        return f"{aircraft!r} trims within its limits at no airspeed of 1-100 m/s"
+    return f"{aircraft!r} trims within its limits from about {span[0]:g} to {span[1]:g} m/s"
+
+
 def trim_report(aircraft: str, airspeed: float) -> dict:
     """Straight-and-level trim and modes of a shipped aircraft (name) or YAML path.
 
@@ -437,16 +505,29 @@ def trim_report(aircraft: str, airspeed: float) -> dict:
         "spiral"}`` -> ``{"real": .., "imag": ..}`` (1/s, imag >= 0).
 
     Raises:
-        ValueError: unknown aircraft, invalid airspeed, or no trim found.
+        ValueError: unknown aircraft, invalid airspeed, no trim found, or a trim outside the
+        aircraft's limits (:func:`trim_limit_violations`); the last two name the airspeed
+        range that trims (:func:`trimmable_airspeeds`, on a 1 m/s grid).
     """
     params = load_fixed_wing_params(aircraft)
-    if not (isinstance(airspeed, (int, float)) and math.isfinite(airspeed) and airspeed > 0):
+    if not (
+        isinstance(airspeed, (int, float))
+        and not isinstance(airspeed, bool)
+        and math.isfinite(airspeed)
+        and airspeed > 0
+    ):
         raise ValueError(f"airspeed must be a finite number > 0 m/s, got {airspeed!r}")
     trim = compute_trim(params, float(airspeed))
     if not bool(trim.converged[0]):
         raise ValueError(
-            f"no trim found for {aircraft!r} at {airspeed} m/s "
-            f"(residual {float(trim.residual[0]):.3g})"
+            f"airspeed {airspeed:g} m/s: no trim found for {aircraft!r} "
+            f"(residual {float(trim.residual[0]):.3g}); {_trimmable_text(aircraft, params)}"
+        )
+    violations = trim_limit_violations(params, trim)
+    if violations:
+        raise ValueError(
+            f"airspeed {airspeed:g} m/s: {aircraft!r} cannot fly straight and level there, the "
+            f"trim solution has {'; '.join(violations)}; {_trimmable_text(aircraft, params)}"
         )
     modes = dynamic_modes(linearize(params, trim))
     c = trim.controls[0].tolist()
