@@ -171,7 +171,7 @@ def fly(ex: Exported, max_steps: int | None) -> tuple[int, float, bool]:
     obs, _ = env.reset(seed=evaluation_seed(PROTOCOL_SEED[task.name], 0))
     policy = ex.resolved.policy
     state = policy.initial_state(1)
-    worst, steps, limit = 0.0, 0, max_steps or env.config.max_episode_steps + 1
+    worst, steps, limit = 0.0, 0, max_steps or 100_000  # every task's episodes time out
     while steps < limit:
         diff, action, next_state = compare(ex, obs, state)
         worst = max(worst, diff)
@@ -184,6 +184,7 @@ def fly(ex: Exported, max_steps: int | None) -> tuple[int, float, bool]:
     return steps, worst, False
 
 
+IOT = ("ddpg-greedy", "lstm-hppo", "mlp-hppo")
 # the IoT episodes end within 100 steps; urban pursuit's and the landing's run longer: their
 # first 100 (landing 30) steps here, whole episodes in the slow test below
 FIRST_STEPS = {"ddpg-landing": 30}
@@ -194,12 +195,12 @@ def test_episode_actions_match_torch(exported, name):
     ex = exported(name)
     steps, worst, finished = fly(ex, FIRST_STEPS.get(name, 100))
     assert worst <= ATOL, worst
-    if ex.meta["env_id"] == "uavrl/IoTCollection-v0":
+    if name in IOT:
         assert finished, steps
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", SHIPPED)
+@pytest.mark.parametrize("name", [n for n in SHIPPED if n not in IOT])
 def test_whole_episode_actions_match_torch(exported, name):
     ex = exported(name)
     steps, worst, finished = fly(ex, None)
