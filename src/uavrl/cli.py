@@ -345,11 +345,12 @@ def _resume_location(spec: str) -> Path:
 def _resume_config(args: argparse.Namespace, task: TaskSpec, recipe, config: Any):
     """``(checkpoint directory, config)`` of ``train --resume``.
 
-    Without ``--preset``, ``--set`` or ``--seed`` the run continues with the checkpoint's own
-    config (only ``--steps`` changes); with them, a config that differs from the
-    checkpoint's in any field other than ``steps`` is refused unless
-    ``--allow-config-change``. ``steps`` must be above the checkpoint's step (else the run
-    would train nothing and rewrite the checkpoint)."""
+    The run continues with the checkpoint's own config, ``--set``/``--seed``/``--steps``
+    applied to it (without ``--preset``), or with the config of ``--preset`` and ``--set``
+    (re-running the first run's command line with ``--resume`` added gives the same config).
+    A config that differs from the checkpoint's in any field other than ``steps`` is
+    refused unless ``--allow-config-change``. ``steps`` must be above the checkpoint's step
+    (else the run would train nothing and rewrite the checkpoint)."""
     from uavrl.algos.checkpoint import CheckpointError, load_checkpoint_metadata, load_config
     from uavrl.core.config import config_to_dict
 
@@ -365,20 +366,29 @@ def _resume_config(args: argparse.Namespace, task: TaskSpec, recipe, config: Any
         saved = load_config(path)
     except (ValueError, OSError) as exc:
         raise UsageError(f"--resume {args.resume!r}: {exc}") from None
-    if not (args.preset or args.set or args.seed is not None):
-        config = dataclasses.replace(saved, steps=config.steps if args.steps else saved.steps)
-    else:
-        now = json.loads(json.dumps(config_to_dict(config)))
-        before = json.loads(json.dumps(config_to_dict(saved)))
-        changed = [k for k in sorted(set(now) | set(before)) if k != "steps"
-                   and now.get(k) != before.get(k)]  # fmt: skip
-        if changed and not args.allow_config_change:
-            details = ", ".join(f"{k}: {before.get(k)!r} -> {now.get(k)!r}" for k in changed)
-            raise UsageError(
-                f"--resume {args.resume!r}: the config differs from the checkpoint's ({details})"
-                "; resume without --preset/--set/--seed to keep it, or pass "
-                "--allow-config-change to train on with the new one"
-            )
+    if args.preset is None:  # the checkpoint's config, with this command's --set/--seed/--steps
+        overrides = {k: _parse_value(saved, k, v) for k, v in _pairs(args.set, "--set").items()}
+        overrides["steps"] = config.steps if args.steps is not None else saved.steps
+        if args.seed is not None:
+            overrides["seed"] = config.seed
+        unknown = [k for k in overrides if not hasattr(saved, k)]
+        if unknown:
+            raise UsageError(f"{recipe.algorithm} has no config field {unknown[0]!r}")
+        try:
+            config = dataclasses.replace(saved, **overrides)
+        except (TypeError, ValueError) as exc:
+            raise UsageError(str(exc)) from None
+    now = json.loads(json.dumps(config_to_dict(config)))
+    before = json.loads(json.dumps(config_to_dict(saved)))
+    changed = [k for k in sorted(set(now) | set(before)) if k != "steps"
+               and now.get(k) != before.get(k)]  # fmt: skip
+    if changed and not args.allow_config_change:
+        details = ", ".join(f"{k}: {before.get(k)!r} -> {now.get(k)!r}" for k in changed)
+        raise UsageError(
+            f"--resume {args.resume!r}: the config differs from the checkpoint's ({details}); "
+            "resume with the checkpoint's --preset/--set/--seed (or none of them) to keep it, "
+            "or pass --allow-config-change to train on with the new one"
+        )
     step = int(meta.get("step", 0))
     if config.steps <= step:
         raise UsageError(

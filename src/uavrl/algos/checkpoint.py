@@ -27,6 +27,7 @@ import shutil
 import uuid
 from pathlib import Path
 from typing import Any
+from unittest import mock
 
 import safetensors
 import safetensors.torch
@@ -185,24 +186,32 @@ def check_config_fits_weights(build: Any, path: str | Path, source: Any = None) 
     A ``config.json`` whose network sizes disagree with ``model.safetensors`` (e.g. hidden
     sizes of 10**6 edited in) is refused here instead of allocating gigabytes first."""
     saved = weight_shapes(path)
+    keep_on_meta = mock.patch.object(nn.Module, "to", lambda module, *args, **kwargs: module)
     try:
-        with torch.device("meta"):
+        with torch.device("meta"), keep_on_meta:  # a policy's .to(device) would copy data
             modules = build()
     except (RuntimeError, NotImplementedError, TypeError):
         return  # a module that cannot be built on meta: load_modules still checks the shapes
-    wrong = []
+    wrong, missing = [], []
     for name, module in modules.items():
         for key, value in module.state_dict().items():
             flat = f"{name}.{key}"
-            if flat in saved and tuple(value.shape) != saved[flat]:
-                wrong.append(f"{flat}: weights {saved[flat]} vs config {tuple(value.shape)}")
-            elif flat not in saved:
-                wrong.append(f"{flat}: not in the weights (config {tuple(value.shape)})")
-    if wrong:
-        shown = "; ".join(wrong[:4]) + (f"; and {len(wrong) - 4} more" if len(wrong) > 4 else "")
+            if flat not in saved:
+                missing.append(flat)
+            elif tuple(value.shape) != saved[flat]:
+                wrong.append(f"{flat}: checkpoint {saved[flat]} vs config {tuple(value.shape)}")
+    if wrong or missing:
+        details = []
+        if missing:
+            details.append(f"missing {missing[:8]}" + (" ..." if len(missing) > 8 else ""))
+        if wrong:
+            details.append(
+                "shape mismatch " + "; ".join(wrong[:4]) + ("; ..." if len(wrong) > 4 else "")
+            )
         raise CheckpointError(
-            f"the config in {source or path} does not match its weights ({shown}); "
-            f"{CONFIG_FILE} was edited or belongs to another checkpoint"
+            f"weights in {Path(path) / WEIGHTS_FILE} do not match the config in "
+            f"{source or Path(path) / CONFIG_FILE} ({', '.join(details)}); the config was "
+            "edited or belongs to another checkpoint"
         )
 
 

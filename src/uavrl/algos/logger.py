@@ -63,16 +63,27 @@ class RunLogger:
     ``out_dir/tensorboard`` when ``torch.utils.tensorboard`` can be imported, else it is skipped
     silently. A row may add keys later rows did not have (episode metrics appear once the first
     episodes end): the CSV is then rewritten with the wider header.
+
+    ``keep_until`` (a resumed run's start step): the rows of an existing ``progress.csv`` with
+    ``step <= keep_until`` are kept above the new ones (the file is history across resumes);
+    rows past it, logged after the checkpoint by a run that was killed, are dropped. With
+    ``keep_until=0`` (a fresh run) an existing file is replaced at the first row.
+    :attr:`rows` holds only this run's rows; :attr:`kept_rows` the earlier ones (as read).
     """
 
-    def __init__(self, out_dir: str | Path | None, tensorboard: bool = True) -> None:
+    def __init__(
+        self, out_dir: str | Path | None, tensorboard: bool = True, keep_until: int = 0
+    ) -> None:
         self.rows: list[dict[str, float]] = []
+        self.kept_rows: list[dict[str, str]] = []
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.csv_path = self.out_dir / "progress.csv" if self.out_dir is not None else None
         self.fieldnames: list[str] = []
         self.writer = None
         if self.out_dir is not None:
             self.out_dir.mkdir(parents=True, exist_ok=True)
+            if keep_until > 0 and self.csv_path.is_file():
+                self._keep_rows(keep_until)
             if tensorboard:
                 try:
                     from torch.utils.tensorboard import SummaryWriter
@@ -80,6 +91,19 @@ class RunLogger:
                     pass
                 else:
                     self.writer = SummaryWriter(str(self.out_dir / "tensorboard"))
+
+    def _keep_rows(self, keep_until: int) -> None:
+        with open(self.csv_path, newline="", encoding="utf-8", errors="replace") as handle:
+            reader = csv.DictReader(handle)
+            self.fieldnames = list(reader.fieldnames or [])
+            for row in reader:
+                try:
+                    step = float(row.get("step") or "nan")
+                except ValueError:
+                    continue  # a torn last line of a killed run
+                if step <= keep_until:
+                    self.kept_rows.append({k: v for k, v in row.items() if k is not None})
+        self._write([], mode="w")
 
     def log(self, row: dict[str, float]) -> None:
         self.rows.append(dict(row))
@@ -98,10 +122,14 @@ class RunLogger:
             self.writer.flush()
 
     def _write(self, rows: list[dict[str, float]], mode: str) -> None:
+        """Append ``rows``; ``mode="w"`` rewrites the file: header, kept rows, ``rows``."""
         with open(self.csv_path, mode, newline="", encoding="utf-8") as handle:
-            writer = csv.DictWriter(handle, fieldnames=self.fieldnames, restval="")
+            writer = csv.DictWriter(
+                handle, fieldnames=self.fieldnames, restval="", extrasaction="ignore"
+            )
             if mode == "w":
                 writer.writeheader()
+                writer.writerows(self.kept_rows)
             writer.writerows(rows)
 
     def close(self) -> None:

@@ -25,7 +25,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from uavrl.algos.checkpoint import save_checkpoint
+from uavrl.algos.checkpoint import recover_checkpoint, save_checkpoint
 from uavrl.algos.logger import EpisodeStats, RunLogger
 from uavrl.core.config import check_field_types
 from uavrl.core.progress import progress_bar
@@ -130,6 +130,11 @@ class TrainingRun:
     """Counts steps, collects episode statistics, logs rows, drives the progress bar and writes
     checkpoints into ``out_dir/checkpoint``. The train loop calls :meth:`record` after every
     ``env.step``, :meth:`checkpoint_due` / :meth:`save` when it wants, and :meth:`finish`.
+
+    A run folder is append-only history: starting (or resuming at ``start_step``) removes the
+    temporaries a killed save left (:func:`~uavrl.algos.checkpoint.recover_checkpoint`) and
+    keeps the ``progress.csv`` rows up to ``start_step`` (those past it were logged after the
+    checkpoint the run resumes from, by a run that was then killed).
     """
 
     def __init__(
@@ -165,7 +170,14 @@ class TrainingRun:
         self.out_dir = Path(out_dir) if out_dir is not None else None
         self.checkpoint_path = self.out_dir / CHECKPOINT_DIR if self.out_dir is not None else None
         self.saved: Path | None = None
-        self.logger = RunLogger(self.out_dir)
+        if self.checkpoint_path is not None:
+            recover_checkpoint(self.checkpoint_path)
+            snapshots = self.out_dir / SNAPSHOT_DIR
+            if snapshots.is_dir():
+                for snapshot in {p.name.split(".tmp-")[0].split(".old-")[0].lstrip(".")
+                                 for p in snapshots.glob(".*")}:  # fmt: skip
+                    recover_checkpoint(snapshots / snapshot)
+        self.logger = RunLogger(self.out_dir, keep_until=start_step)
         self.stats = EpisodeStats()
         self.metrics: dict[str, torch.Tensor | float] = {}
         self.start_time = time.perf_counter()
