@@ -30,7 +30,8 @@ async def guarded(awaitable, what: str = "the awaited event"):
 class ServerThread:
     """``start_server(session)`` on a private event loop in a daemon thread (for sync tests)."""
 
-    def __init__(self, session, run_ticks: bool = True) -> None:
+    def __init__(self, session, run_ticks: bool = True, host: str = "127.0.0.1") -> None:
+        self.host = host
         self.loop = asyncio.new_event_loop()
         self._ready = threading.Event()
         self._error: BaseException | None = None
@@ -48,7 +49,7 @@ class ServerThread:
         asyncio.set_event_loop(self.loop)
 
         async def boot() -> None:
-            self.handle = await start_server(session, port=0, run_ticks=run_ticks)
+            self.handle = await start_server(session, port=0, host=self.host, run_ticks=run_ticks)
 
         try:
             self.loop.run_until_complete(boot())
