@@ -20,7 +20,12 @@ from websockets.exceptions import InvalidStatus
 from uavrl.viewer import server as play_server
 from uavrl.viewer.recording import Recording
 from uavrl.viewer.session import PlaySession, ReplaySession
-from uavrl.viewer.webserver import CONTENT_SECURITY_POLICY, split_authority, start_server
+from uavrl.viewer.webserver import (
+    CONTENT_SECURITY_POLICY,
+    ServerHandle,
+    split_authority,
+    start_server,
+)
 
 
 def raw_request(port: int, lines: list[str]) -> tuple[int, dict[str, str], bytes]:
@@ -262,6 +267,18 @@ def test_off_loopback_the_page_and_the_socket_need_the_token(session):
             await handle.close()
 
     asyncio.run(main())
+
+
+def test_known_hosts_by_bind_address():
+    loopback = ServerHandle(session=None, host="127.0.0.2")
+    for name in ("127.0.0.2", "127.0.0.1", "localhost", "::1"):
+        assert loopback._known_host(name), name
+    for name in ("evil.example", "10.0.0.1", socket.gethostname().lower() + ".evil.example"):
+        assert not loopback._known_host(name), name
+    wildcard = ServerHandle(session=None, host="0.0.0.0")
+    for name in ("10.0.0.1", "::1", "localhost", socket.gethostname().lower()):
+        assert wildcard._known_host(name), name
+    assert not wildcard._known_host("evil.example")
 
 
 def test_split_authority():

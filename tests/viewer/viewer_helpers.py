@@ -62,7 +62,8 @@ class ServerThread:
 
     def _run_on_loop(self, coroutine, what: str):
         future = asyncio.run_coroutine_threadsafe(guarded(coroutine, what), self.loop)
-        return future.result()  # the guard inside bounds it
+        # The guard inside bounds it while the loop runs; the outer bound covers a dead loop.
+        return future.result(2 * HANG_GUARD_S)
 
     def call(self, fn):
         """Run ``fn()`` on the server's loop thread (no races with ticks); return its result."""
@@ -92,7 +93,7 @@ class ServerThread:
 
     def wait_until(self, predicate, what: str = "the condition"):
         """``predicate()``'s first truthy value, checked now and after each server tick."""
-        return self.watch(predicate, what).result()  # the guard inside bounds it
+        return self.watch(predicate, what).result(2 * HANG_GUARD_S)  # the guard inside too
 
     def wait_ticks(self, count: int) -> int:
         """Return once the server has run ``count`` more ticks (its tick counter)."""

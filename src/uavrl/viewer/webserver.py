@@ -261,7 +261,7 @@ class ServerHandle:
     # -------------------------------------------------------------- HTTP
     def _known_host(self, name: str) -> bool:
         if is_loopback(self.host):
-            return name in _LOOPBACK_NAMES
+            return is_loopback(name)  # localhost or a loopback address literal
         if name == "localhost" or name == self.host.lower():
             return True
         try:
