@@ -221,6 +221,65 @@ def _check_writable_file(path: str | Path, flag: str) -> Path:
     return file
 
 
+def _name_protocol_flags(message: str, args: argparse.Namespace) -> str:
+    """``message`` (a protocol config's ``ValueError``) prefixed with the flags whose option
+    names it ("rounds and trials must be >= 1" -> "--rounds/--trials: ..."), unless it names
+    a flag already."""
+    if "--" in message:
+        return message
+    words = set(message.replace(",", " ").replace(":", " ").split())
+    flags = [
+        "--" + dest.replace("_", "-")
+        for dest in vars(args)
+        if dest in words and dest not in ("task", "func", "argv", "command")
+    ]
+    return f"{'/'.join(flags)}: {message}" if flags else message
+
+
+def _protocol_config(protocol: Any, args: argparse.Namespace) -> Any:
+    """``protocol.config_from_args(args)``; its error (a ``ValueError``, or the
+    ``OverflowError`` of ``int(float("inf"))``) names the flag that caused it: the one its
+    message names, else the one whose reset to the default makes the error go away."""
+    try:
+        return protocol.config_from_args(args)
+    except (ValueError, OverflowError, TypeError) as exc:
+        message = str(exc)
+    named = _name_protocol_flags(message, args)
+    if named == message and "--" not in message:
+        probe = argparse.ArgumentParser(add_help=False)
+        protocol.add_arguments(probe)
+        for action in probe._actions:
+            if not action.option_strings or getattr(args, action.dest, None) == action.default:
+                continue
+            trial = argparse.Namespace(**{**vars(args), action.dest: action.default})
+            try:
+                protocol.config_from_args(trial)
+            except (ValueError, OverflowError, TypeError):
+                continue
+            named = f"{action.option_strings[0]}: {message}"
+            break
+    raise UsageError(named)
+
+
+def _check_policy_locations(task: TaskSpec, specs: list[str], flag: str) -> None:
+    """Each spec is a baseline of ``task``, an existing ``shipped:NAME`` or an existing path
+    (checked before any policy is loaded or flown; loading checks the rest)."""
+    from uavrl.eval.policies import checkpoint_location, shipped_names
+
+    for spec in specs:
+        if task.find_baseline(spec) is not None:
+            continue
+        try:
+            checkpoint_location(
+                spec,
+                f"a checkpoint directory, shipped:NAME (for {task.name}: "
+                f"{', '.join(shipped_names(task.name)) or 'none'}) nor one of "
+                f"{', '.join(task.baseline_names()) or 'no baselines'}",
+            )
+        except (ValueError, OSError) as exc:
+            raise UsageError(f"{flag}: {exc}") from None
+
+
 def _policy_specs(raw: str, flag: str = "--policy") -> list[str]:
     """``a,b`` -> ``["a", "b"]``; an empty list or an empty item (``a,,b``) is refused."""
     specs = [s.strip() for s in raw.split(",")]
@@ -267,8 +326,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         **_task_options(args, task, "train"),
         **_env_overrides(args.env_set, task),
     }
-    out = Path(args.out or f"runs/{task.name}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
-    _check_writable_dir(out, "--out")
+    if args.out is not None and not args.out.strip():
+        raise UsageError("--out is empty; give a folder")
     import torch
 
     # Small networks and per-env-step updates: one thread is faster than two on 2 cores.
@@ -277,6 +336,10 @@ def cmd_train(args: argparse.Namespace) -> int:
     extra = {}
     if args.demonstrator is not None:
         extra["demonstrator"] = _demonstrator(args, task, recipe.algorithm, env_kwargs)
+    # Created only once every argument is known good (no empty run folder for a typo), and
+    # probed before the first step.
+    out = Path(args.out or f"runs/{task.name}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
+    _check_writable_dir(out, "--out")
     _append_command(out, getattr(args, "argv", None))
     result = ALGORITHMS[recipe.algorithm].train(
         env,
@@ -417,8 +480,9 @@ def cmd_eval(args: argparse.Namespace) -> int:
 
     task = get_task(args.task)
     protocol = task.evaluation_protocol()
-    config = protocol.config_from_args(args)
+    config = _protocol_config(protocol, args)
     specs = _policy_specs(args.policy)
+    _check_policy_locations(task, specs, "--policy")
     _check_device(args.device)
     if args.out is not None:
         _check_writable_dir(args.out, "--out")
@@ -507,13 +571,18 @@ def cmd_score(args: argparse.Namespace) -> int:
     out = args.out or f"runs/score-{args.what}"
     if not args.controller.strip():
         raise UsageError("--controller is empty; give pid, shipped:NAME or a checkpoint path")
-    _check_writable_dir(out, "--out")
     try:
         resolved = resolve_policy(args.controller, task.name, env_kwargs=None)
     except ValueError as exc:
         raise UsageError(f"--controller: {exc}") from None
+    _check_writable_dir(out, "--out")
     extra = {"online": True} if args.online else {}
-    payload = protocol.score(resolved, args.episodes, args.change, out, **extra)
+    try:
+        payload = protocol.score(resolved, args.episodes, args.change, out, **extra)
+    except ValueError as exc:  # raised before flying: the change preset, --online's learner
+        message = str(exc)
+        flag = "--change" if "change" in message else "--online" if args.online else None
+        raise UsageError(f"{flag}: {message}" if flag else message) from None
     if args.json:
         print(json_text(payload))
         return 0
@@ -800,6 +869,9 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     argv = list(sys.argv[1:] if argv is None else argv)
+    for item in argv:  # argparse turns "--flag=--" into an empty list that skips its type
+        if item.startswith("--") and item.endswith("=--"):
+            parser.exit(2, f"uavrl: error: argument {item[:-3]}: expected a value, got '--'\n")
     args = parser.parse_args(argv)
     args.argv = argv
     try:

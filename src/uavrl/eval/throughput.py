@@ -8,6 +8,7 @@ process's peak resident memory.
 
 from __future__ import annotations
 
+import math
 import resource
 import sys
 import time
@@ -56,8 +57,8 @@ def measure_env_throughput(
     """Step ``task`` for about ``seconds`` after a 10-step warm-up; return the rate."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be >= 1, got {num_envs}")
-    if seconds <= 0:
-        raise ValueError(f"seconds must be > 0, got {seconds}")
+    if not (math.isfinite(seconds) and seconds > 0):  # NaN would never end the loop
+        raise ValueError(f"seconds must be finite and > 0, got {seconds}")
     env = make_task_env(task, num_envs, device, **kwargs)
     env.reset(seed=seed)
     gen = torch.Generator(device=env.device).manual_seed(seed)
