@@ -300,3 +300,38 @@ def test_serve_play_checks_port_and_record_path_before_building_the_session(tmp_
         play_server.serve_play(None, 0, host="no-such-host.invalid")
     with pytest.raises(ValueError, match="record_path .* does not exist"):
         play_server.serve_play(None, 0, record_path=tmp_path / "nope" / "r.uavrl.gz")
+
+
+class _OneHertz:
+    """A session stand-in ticking at 1 Hz whose tick does nothing."""
+
+    rate_hz = 1.0
+    message_types = "play"
+
+    def greeting(self):
+        return []
+
+    def handle(self, message, now=None):
+        return []
+
+    def tick(self):
+        return []
+
+
+def test_close_stops_the_tick_loop_even_when_an_input_arrives_in_the_same_turn():
+    """``close()`` cancels the tick loop; an input that wakes the loop in that very turn (a
+    page's key-up as it closes) must not swallow the cancel (Python 3.11's ``wait_for`` did:
+    the loop went on ticking and ``close()`` never returned, a hung test)."""
+
+    async def main():
+        handle = ServerHandle(_OneHertz(), "127.0.0.1")
+        handle._task = asyncio.create_task(handle.run_ticks())
+        await guarded(handle.wait_ticks(1), "the first tick")
+        await asyncio.sleep(0)  # the loop now waits for its next slot (1 s away) or an input
+        handle._input.set()
+        handle._task.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await guarded(asyncio.shield(handle._task), "the tick loop ending")
+        assert handle._task.cancelled()
+
+    asyncio.run(main())

@@ -415,8 +415,12 @@ class ServerHandle:
         if delay <= 0:  # running behind: still let the loop receive and send before the tick
             await asyncio.sleep(0)
             return False
+        # asyncio.timeout, not wait_for: Python 3.11's wait_for swallows a cancel that comes in
+        # the same turn as the input (it returns the input instead), and then close() waited
+        # forever for a tick loop that went on ticking.
         try:
-            await asyncio.wait_for(self._input.wait(), delay)
+            async with asyncio.timeout(delay):
+                await self._input.wait()
         except TimeoutError:
             return False
         return True
