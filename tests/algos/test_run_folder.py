@@ -170,3 +170,28 @@ def test_check_config_fits_weights_passes_a_matching_config(run):
 def test_resume_with_another_preset_is_refused(run, capsys):
     err = _fails([*RESUME, "--preset", "tuned", "--resume", str(run), "--steps", "96"], capsys)
     assert "the config differs from the checkpoint's" in err and "batch_size" in err
+
+
+def test_checkpoint_json_is_strict(tmp_path):
+    """A NaN in the recorded env kwargs would be written as a bare ``NaN`` (not JSON): the
+    save refuses it before writing anything, and a run refuses it before training."""
+    import math
+
+    from torch import nn
+
+    from uavrl.algos.checkpoint import save_checkpoint
+    from uavrl.algos.ddpg import DDPGConfig
+    from uavrl.algos.training import TrainingRun
+
+    with pytest.raises(ValueError, match="NaN or inf"):
+        save_checkpoint(
+            tmp_path / "ckpt", algo="ddpg", config=DDPGConfig(), modules={"m": nn.Linear(1, 1)},
+            obs_dim=1, act_dim=1, step=0, env_kwargs={"wind": math.nan},
+        )  # fmt: skip
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(ValueError, match="JSON-serialisable"):
+        TrainingRun(
+            algo="ddpg", config=DDPGConfig(), obs_dim=1, act_dim=1, num_envs=1, start_step=0,
+            total_steps=1, log_every=1, checkpoint_every=0, out_dir=tmp_path / "run",
+            progress=False, env_id=None, env_kwargs={"wind": math.inf},
+        )  # fmt: skip

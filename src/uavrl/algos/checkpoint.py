@@ -100,7 +100,12 @@ def save_checkpoint(
     }
     if obs_shape is not None and len(obs_shape) > 1:
         metadata["obs_shape"] = [int(n) for n in obs_shape]
-    config_text = json.dumps(metadata, indent=2)  # fails before anything is written
+    # Strict JSON (a NaN or inf would be written as a bare NaN no other reader parses);
+    # fails before anything is written.
+    try:
+        config_text = json.dumps(metadata, indent=2, allow_nan=False)
+    except ValueError as err:
+        raise ValueError(f"checkpoint config or env_kwargs hold a NaN or inf: {err}") from None
     tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
     old: Path | None = None
     try:

@@ -157,8 +157,8 @@ class TrainingRun:
         obs_shape: tuple[int, ...] | None = None,
     ) -> None:
         try:  # reject unserialisable kwargs before training, not at the first checkpoint
-            json.dumps(env_kwargs or {})
-        except TypeError as err:
+            json.dumps(env_kwargs or {}, allow_nan=False)
+        except (TypeError, ValueError) as err:  # ValueError: NaN/inf, not strict JSON
             raise ValueError(f"env_kwargs must be JSON-serialisable: {err}") from err
         self.algo, self.config = algo, config
         self.obs_dim, self.act_dim, self.num_envs = obs_dim, act_dim, num_envs
