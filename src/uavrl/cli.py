@@ -714,8 +714,9 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--resume",
         default=None,
-        help="run folder or checkpoint directory to resume from (its config unless --preset/"
-        "--set/--seed are given; --steps must be above its step)",
+        help="run folder or checkpoint directory to resume from: its config, with --set/--seed "
+        "applied (or --preset's); a changed config needs --allow-config-change; --steps must be "
+        "above its step",
     )
     common.add_argument(
         "--allow-config-change",

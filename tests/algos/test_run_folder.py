@@ -195,3 +195,25 @@ def test_checkpoint_json_is_strict(tmp_path):
             total_steps=1, log_every=1, checkpoint_every=0, out_dir=tmp_path / "run",
             progress=False, env_id=None, env_kwargs={"wind": math.inf},
         )  # fmt: skip
+
+
+def test_run_logger_keeps_rows_when_a_resumed_run_widens_the_header(tmp_path):
+    """Rows up to the resume step survive a rewrite with new columns (episode metrics that
+    first appear after the resume); the rows past it are gone."""
+    from uavrl.algos.logger import RunLogger
+
+    first = RunLogger(tmp_path, tensorboard=False)
+    for step in (10, 20, 30):
+        first.log({"step": step, "loss": step / 10})
+    first.close()
+    resumed = RunLogger(tmp_path, tensorboard=False, keep_until=20)
+    assert [r["step"] for r in resumed.kept_rows] == ["10", "20"]
+    resumed.log({"step": 30, "loss": 0.5, "episode_success": 1.0})
+    resumed.log({"step": 40, "loss": 0.25})
+    resumed.close()
+    rows = _rows(tmp_path)
+    assert [(r["step"], r["loss"], r["episode_success"]) for r in rows] == [
+        ("10", "1.0", ""), ("20", "2.0", ""), ("30", "0.5", "1.0"), ("40", "0.25", ""),
+    ]  # fmt: skip
+    assert resumed.rows[0]["step"] == 30 and len(resumed.rows) == 2
+    assert not (tmp_path / ".progress.csv.tmp").exists()

@@ -180,3 +180,25 @@ def test_trim_subprocess_reports_without_traceback():
     assert proc.stdout == ""
     assert "--airspeed" in proc.stderr and "finite" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["bench", "env", "--num-envs", "2", "--seconds=nan"], "--seconds"),
+        (["train", "urban-pursuit", "--algo", "ddpg", "--resume", "shipped:ddpg-sensing"],
+         "--resume 'shipped:ddpg-sensing'"),
+        (["eval", "urban-pursuit", "--policy", "baseline,,baseline"], "--policy"),
+    ],
+)  # fmt: skip
+def test_subprocess_errors_are_one_line_and_status_2(args, message, tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "uavrl.cli", *args],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.startswith("uavrl: error: ") and message in proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""
+    assert list(tmp_path.iterdir()) == []  # no run folder was left behind

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import math
+import os
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -122,8 +123,10 @@ class RunLogger:
             self.writer.flush()
 
     def _write(self, rows: list[dict[str, float]], mode: str) -> None:
-        """Append ``rows``; ``mode="w"`` rewrites the file: header, kept rows, ``rows``."""
-        with open(self.csv_path, mode, newline="", encoding="utf-8") as handle:
+        """Append ``rows``; ``mode="w"`` rewrites the file (header, kept rows, ``rows``) into a
+        temporary sibling renamed over it, so a kill mid-rewrite loses no history."""
+        target = self.csv_path if mode == "a" else self.csv_path.with_name(".progress.csv.tmp")
+        with open(target, mode, newline="", encoding="utf-8") as handle:
             writer = csv.DictWriter(
                 handle, fieldnames=self.fieldnames, restval="", extrasaction="ignore"
             )
@@ -131,6 +134,8 @@ class RunLogger:
                 writer.writeheader()
                 writer.writerows(self.kept_rows)
             writer.writerows(rows)
+        if mode == "w":
+            os.replace(target, self.csv_path)
 
     def close(self) -> None:
         if self.writer is not None:
