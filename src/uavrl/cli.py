@@ -883,6 +883,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.exit(2, f"uavrl: error: {exc}\n")
     except MemoryError:
         parser.exit(2, "uavrl: error: out of memory; try a smaller --num-envs or network\n")
+    except RuntimeError as exc:  # torch's allocators raise RuntimeError, not MemoryError
+        text = str(exc)
+        if "can't allocate memory" not in text and "out of memory" not in text.lower():
+            raise
+        tried = text[text.find("you tried") :].split(".")[0] if "you tried" in text else ""
+        parser.exit(
+            2,
+            f"uavrl: error: out of memory{': ' + tried if tried else ''}; try a smaller "
+            "--num-envs or smaller network sizes (--set ..._hidden)\n",
+        )
     except KeyboardInterrupt:
         print("\ninterrupted; the last checkpoint (if any) is intact", file=sys.stderr)
         return 130

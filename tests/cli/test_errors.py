@@ -202,3 +202,36 @@ def test_subprocess_errors_are_one_line_and_status_2(args, message, tmp_path):
     assert proc.stderr.startswith("uavrl: error: ") and message in proc.stderr
     assert "Traceback" not in proc.stderr and proc.stdout == ""
     assert list(tmp_path.iterdir()) == []  # no run folder was left behind
+
+
+def test_out_of_memory_is_status_2_with_a_hint(tmp_path, capsys, monkeypatch):
+    """torch's CPU allocator raises RuntimeError (not MemoryError) for, e.g., --set
+    actor_hidden=1000000,1000000 (a 4 TB layer); the allocation itself is stubbed here, since
+    on a machine that overcommits memory a real one could be granted and then touched."""
+    import dataclasses
+
+    from uavrl.algos import ALGORITHMS
+
+    def huge(*args, **kwargs):
+        raise RuntimeError(
+            "[enforce fail at alloc_cpu.cpp:127] err == 0. DefaultCPUAllocator: can't allocate "
+            "memory: you tried to allocate 4000000000000 bytes. Error code 12"
+        )
+
+    monkeypatch.setitem(ALGORITHMS, "ddpg", dataclasses.replace(ALGORITHMS["ddpg"], train=huge))
+    err = _fails([*TRAIN, "--steps", "8", "--out", str(tmp_path / "r")], capsys)
+    assert "out of memory: you tried to allocate 4000000000000 bytes" in err
+    assert "--num-envs" in err
+
+
+def test_other_runtime_errors_are_not_hidden(tmp_path, monkeypatch):
+    import dataclasses
+
+    from uavrl.algos import ALGORITHMS
+
+    def broken(*args, **kwargs):
+        raise RuntimeError("a bug")
+
+    monkeypatch.setitem(ALGORITHMS, "ddpg", dataclasses.replace(ALGORITHMS["ddpg"], train=broken))
+    with pytest.raises(RuntimeError, match="a bug"):
+        main([*TRAIN, "--steps", "8", "--out", str(tmp_path / "r")])
