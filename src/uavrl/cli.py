@@ -340,6 +340,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     # probed before the first step.
     out = Path(args.out or f"runs/{task.name}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
     _check_writable_dir(out, "--out")
+    if resume is not None:
+        _carry_history(resume, out)
     _append_command(out, getattr(args, "argv", None))
     result = ALGORITHMS[recipe.algorithm].train(
         env,
@@ -366,6 +368,21 @@ def _append_command(out: Path, argv: list[str] | None) -> None:
     command = "uavrl " + shlex.join(argv) if argv is not None else "uavrl train (from Python)"
     with open(out / "command.txt", "a", encoding="utf-8", errors="backslashreplace") as handle:
         handle.write(f"{stamp}  {command}\n")
+
+
+def _carry_history(checkpoint: Path, out: Path) -> None:
+    """Resuming run folder A's checkpoint into another folder B: B starts with A's
+    ``progress.csv`` and ``command.txt`` (where B has none), so B holds the whole history;
+    the rows past the checkpoint's step are dropped as for a resume in place."""
+    import shutil
+
+    from uavrl.algos.training import CHECKPOINT_DIR
+
+    if checkpoint.name != CHECKPOINT_DIR or checkpoint.parent.resolve() == out.resolve():
+        return
+    for name in ("progress.csv", "command.txt"):
+        if (checkpoint.parent / name).is_file() and not (out / name).exists():
+            shutil.copyfile(checkpoint.parent / name, out / name)
 
 
 def _resume_location(spec: str) -> Path:

@@ -217,3 +217,12 @@ def test_run_logger_keeps_rows_when_a_resumed_run_widens_the_header(tmp_path):
     ]  # fmt: skip
     assert resumed.rows[0]["step"] == 30 and len(resumed.rows) == 2
     assert not (tmp_path / ".progress.csv.tmp").exists()
+
+
+def test_resume_into_another_folder_carries_the_history(run, tmp_path):
+    other = tmp_path / "continued"
+    assert main([*RESUME, "--resume", str(run), "--out", str(other), "--steps", "96",
+                 "--no-progress"]) == 0  # fmt: skip
+    assert [int(float(r["step"])) for r in _rows(other)] == [16, 32, 48, 64, 80, 96]
+    assert len((other / "command.txt").read_text().splitlines()) == 2
+    assert _rows(run)[-1]["step"] == "64" and _step(run) == 64  # the source is untouched
