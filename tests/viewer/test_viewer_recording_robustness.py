@@ -19,6 +19,8 @@ import subprocess
 import sys
 import threading
 import tracemalloc
+import urllib.error
+import urllib.request
 import zlib
 from pathlib import Path
 
@@ -37,7 +39,7 @@ from uavrl.viewer.recording import (
     serve_replay,
 )
 from uavrl.viewer.session import PlaySession, ReplaySession
-from uavrl.viewer.webserver import check_listen_address, run_blocking
+from uavrl.viewer.webserver import check_listen_address, run_blocking, three_dir
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -390,3 +392,41 @@ def test_port_and_host_are_checked_with_clear_errors(flight, capsys):
         assert status.value.code == 2
         err = capsys.readouterr().err
         assert err.startswith("uavrl: error: --") and "Traceback" not in err
+
+
+@pytest.mark.skipif(
+    not (three_dir() / "three.module.js").is_file(), reason="three.js not installed (npm install)"
+)
+def test_replay_off_loopback_prints_its_token_url_and_stops_on_sigterm(flight):
+    """``uavrl replay --host 0.0.0.0``: the printed URL carries the token and opens the page;
+    the page without it is refused; SIGTERM stops the server cleanly (exit status 0)."""
+    command = [sys.executable, "-m", "uavrl.cli", "replay", str(flight), "--host", "0.0.0.0"]
+    command += ["--port", "0"]
+    child = subprocess.Popen(
+        command,
+        cwd=REPO,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_default_signals,
+    )
+    try:
+        lines = _Lines(child.stdout)
+        url = lines.wait_for("uavrl viewer: ").split()[2]
+        other = lines.wait_for("  from another machine: ").split()[3]
+        assert url.startswith("http://127.0.0.1:") and "/?token=" in url
+        token = url.split("?token=")[1]
+        assert len(token) >= 24 and other.endswith(f"/?token={token}")
+        with urllib.request.urlopen(url, timeout=HANG_GUARD_S) as response:
+            assert response.status == 200 and b"<canvas" in response.read()
+        with pytest.raises(urllib.error.HTTPError) as refused:
+            urllib.request.urlopen(url.split("?")[0], timeout=HANG_GUARD_S)
+        assert refused.value.code == 403
+        child.send_signal(signal.SIGTERM)
+        _, stderr = child.communicate(timeout=HANG_GUARD_S)
+    finally:
+        if child.poll() is None:
+            child.kill()
+            child.wait()
+    assert child.returncode == 0 and "Traceback" not in stderr, stderr

@@ -498,15 +498,21 @@ def run_blocking(session: Any, port: int, host: str = "127.0.0.1", open_browser:
                 with contextlib.suppress(NotImplementedError, RuntimeError, ValueError):
                     loop.add_signal_handler(sig, stop.set)
                     handled.append(sig)
-        print(f"uavrl viewer: {handle.url}  (Ctrl-C to stop)", flush=True)
+        url = handle.url
+        if host in ("0.0.0.0", "::"):  # every interface: name addresses a browser can open
+            url = url.replace(handle.base_url, f"http://127.0.0.1:{handle.port}/", 1)
+            if host == "::":
+                url = url.replace("127.0.0.1", "[::1]", 1)
+        print(f"uavrl viewer: {url}  (Ctrl-C to stop)", flush=True)
         if handle.token:
+            other = url.replace(url.split("/")[2], f"{socket.gethostname()}:{handle.port}", 1)
             print(
-                "  (off loopback: the page and its socket need this URL's token; replace the "
-                "address with one of this machine's that the browser can reach)",
+                f"  from another machine: {other} (or this machine's address for that host); "
+                "the page and its socket need this token",
                 flush=True,
             )
         if open_browser:
-            webbrowser.open(handle.url)
+            webbrowser.open(url)
         try:
             await stop.wait()  # a stop signal; Ctrl-C cancels this
         finally:
