@@ -6,14 +6,17 @@ baselines, evaluation protocols and viewer adapters.
                      [task flags] [--out DIR] [--set k=v ...] [--env-set k=v ...]
     uavrl eval TASK --policy PATH|shipped:NAME|BASELINE[,...] [protocol flags] [--out DIR]
                     [--json]
-    uavrl bench env --task TASK --num-envs N [--seconds 5] [--env-set K=V] [--json]
+    uavrl bench env --task TASK --num-envs N [--seconds 5] [--env-set K=V] [--json] [--out F]
     uavrl score attitude --controller pid|shipped:NAME|PATH [--episodes 50] [--change PRESET]
                          [--online] [--json]
     uavrl play TASK [--policy ...] [task flags] [--port 8765] ; uavrl record TASK --out FILE
     uavrl replay FILE ; uavrl trim --aircraft aerosonde --airspeed 25 [--json] ; uavrl demo
 
 ``uavrl COMMAND TASK --help`` lists a task's flags. Bad arguments print a message naming the
-problem and exit with status 2.
+problem (and the flag) and exit with status 2, before any long work: outputs (``--out``) are
+created and probed writable first. JSON (``--json``, ``bench --out``) is strict: a NaN or
+infinite number is written as ``null``. A run folder is append-only history: ``--resume``
+keeps ``progress.csv``'s rows up to the checkpoint and adds a line to ``command.txt``.
 """
 
 from __future__ import annotations
@@ -552,6 +555,12 @@ def cmd_demo(args: argparse.Namespace) -> int:
     from uavrl.eval.protocol import DemoOptions
 
     train_first = os.environ.get("DEMO_TRAIN", "") not in ("", "0")
+    if args.rounds < 1:
+        raise UsageError(f"--rounds must be >= 1, got {args.rounds}")
+    if args.train_steps < 1:
+        raise UsageError(f"--train-steps must be >= 1, got {args.train_steps}")
+    _check_device(args.device)
+    _check_writable_dir(args.out, "--out")
     parts = []
     for task in all_tasks():
         protocol = task.evaluation_protocol() if task.evaluation else None

@@ -235,3 +235,18 @@ def test_other_runtime_errors_are_not_hidden(tmp_path, monkeypatch):
     monkeypatch.setitem(ALGORITHMS, "ddpg", dataclasses.replace(ALGORITHMS["ddpg"], train=broken))
     with pytest.raises(RuntimeError, match="a bug"):
         main([*TRAIN, "--steps", "8", "--out", str(tmp_path / "r")])
+
+
+@pytest.mark.parametrize(
+    "extra, flag",
+    [(["--rounds", "0"], "--rounds"), (["--train-steps=-5"], "--train-steps"),
+     (["--device", "nope"], "--device")],
+)  # fmt: skip
+def test_demo_checks_its_flags_before_running(extra, flag, tmp_path, capsys):
+    err = _fails(["demo", "--out", str(tmp_path / "demo"), *extra], capsys)
+    assert flag in err
+
+
+def test_demo_out_unwritable(tmp_path, capsys):
+    err = _fails(["demo", "--out", _unwritable(tmp_path)], capsys)
+    assert "--out" in err and "cannot be written" in err
