@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import gzip
 import json
+import math
 import os
 import queue
 import signal
@@ -430,3 +431,19 @@ def test_replay_off_loopback_prints_its_token_url_and_stops_on_sigterm(flight):
             child.kill()
             child.wait()
     assert child.returncode == 0 and "Traceback" not in stderr, stderr
+
+
+def test_a_non_finite_number_in_a_live_frame_is_recorded_as_null(tmp_path):
+    """A diverging flight's NaN must not abort the recording (json refuses it): that entry
+    is written with null there, counted, and the file stays loadable."""
+    session = PlaySession(None, seed=4, options={"density": 0.0})
+    recorder = Recorder(session, tmp_path / "nan.uavrl.gz")
+    session.tick()
+    bad = {**session.last_frame, "speed": math.nan, "extra": [1.0, -math.inf]}
+    recorder.frame(bad)
+    session.tick()
+    session.recorder = None
+    rec = load_recording(recorder.close())
+    assert recorder.nonfinite == 1
+    assert rec.frames[2]["speed"] is None and rec.frames[2]["extra"] == [1.0, None]
+    assert rec.frames[2]["step"] == bad["step"] and len(rec.frames) == 4

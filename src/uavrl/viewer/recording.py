@@ -114,6 +114,8 @@ class Recorder:
         self._member = None
         self.frames = 0
         self.episodes = 0
+        self.nonfinite = 0
+        """Entries written with a non-finite number replaced by null (a file holds none)."""
         hello = {k: v for k, v in session.hello().items() if k not in ("type", "mode")}
         self._write({"format": FORMAT, "version": VERSION, **hello})
         self._end_member()
@@ -123,7 +125,12 @@ class Recorder:
             self.frame(session.last_frame)
 
     def _write(self, obj: dict[str, Any]) -> None:
-        line = json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8") + b"\n"
+        try:
+            text = json.dumps(obj, separators=(",", ":"), allow_nan=False)
+        except ValueError:  # a NaN or an infinity (a diverging flight): written as null
+            self.nonfinite += 1
+            text = json.dumps(_nulled(obj), separators=(",", ":"), allow_nan=False)
+        line = text.encode("utf-8") + b"\n"
         if self._member is None:
             self._member = zlib.compressobj(6, zlib.DEFLATED, _GZIP)
         self._file.write(self._member.compress(line))
@@ -157,6 +164,17 @@ class Recorder:
                 self._file.close()
             os.replace(self._tmp, self.path)
         return self.path
+
+
+def _nulled(obj: Any) -> Any:
+    """``obj`` with every non-finite float replaced by ``None``."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _nulled(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_nulled(v) for v in obj]
+    return obj
 
 
 # ------------------------------------------------------------------ reading
