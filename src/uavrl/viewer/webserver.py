@@ -13,9 +13,9 @@ are served: a path that names anything else, climbs out with ``..`` or hides an 
 separator gets 404. The server binds 127.0.0.1 unless told otherwise.
 
 Who may connect (:meth:`ServerHandle.check_request`). Every request must carry one ``Host``
-header that names this server: on loopback ``127.0.0.1``, ``localhost`` or ``[::1]`` with the
-served port; bound to another address (``--host 0.0.0.0``), an IP address, ``localhost`` or
-this machine's name, with the served port. A DNS name that an attacker points at this machine
+header that names this server, with the served port: bound to loopback, ``localhost`` or a
+loopback address (``127.0.0.1``, ``[::1]``); bound to another address (``--host 0.0.0.0``),
+an IP address, ``localhost`` or this machine's name. A DNS name that an attacker points here
 (DNS rebinding) is refused (403). A WebSocket handshake from a browser must come from a page
 of this very origin: its ``Origin`` must be ``http://`` + that ``Host`` (anything else,
 malformed or ``null``, is 403), so another site the user visits cannot fly or pause the
@@ -32,7 +32,9 @@ bursting. A key input runs the upcoming tick at once instead of at its time (it 
 tick's slot: the rate stays the session's, the simulation at most one tick ahead of the wall
 clock), so a key acts in the step after it arrives without waiting for the schedule. The
 loop yields to the event loop after every tick, even when it runs behind, so that messages
-are still received and sent on a machine too busy to keep the rate.
+are still received and sent on a machine too busy to keep the rate. A tick that raises, or a
+message that is not JSON (a NaN in a frame), is logged and skipped (``tick_errors``,
+``dropped``); the loop and later clients' greetings go on.
 """
 
 from __future__ import annotations
@@ -77,7 +79,6 @@ log = logging.getLogger("uavrl.viewer")
 VIEWER_DIR = Path(__file__).resolve().parent
 STATIC_DIR = VIEWER_DIR / "static"
 THREE_FILES = ("three.module.js", "three.core.js")
-_LOOPBACK_NAMES = ("127.0.0.1", "localhost", "::1")
 CONTENT_SECURITY_POLICY = (
     "default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; "
     "connect-src 'self'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'"
