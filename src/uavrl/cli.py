@@ -273,7 +273,7 @@ def _check_policy_locations(task: TaskSpec, specs: list[str], flag: str) -> None
         if task.find_baseline(spec) is not None:
             continue
         try:
-            checkpoint_location(
+            path, _ = checkpoint_location(
                 spec,
                 f"a checkpoint directory, shipped:NAME (for {task.name}: "
                 f"{', '.join(shipped_names(task.name)) or 'none'}) nor one of "
@@ -281,6 +281,11 @@ def _check_policy_locations(task: TaskSpec, specs: list[str], flag: str) -> None
             )
         except (ValueError, OSError) as exc:
             raise UsageError(f"{flag}: {exc}") from None
+        if not (path / "config.json").is_file():
+            raise UsageError(
+                f"{flag} {spec!r}: {path} has no config.json (not a checkpoint directory, nor a "
+                "run folder with checkpoint/)"
+            )
 
 
 def _policy_specs(raw: str, flag: str = "--policy") -> list[str]:

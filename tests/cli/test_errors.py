@@ -46,7 +46,7 @@ def test_resume_of_a_folder_without_config_json(tmp_path, capsys):
 
 def test_eval_policy_folder_without_config_json(tmp_path, capsys):
     err = _fails(["eval", "urban-pursuit", "--policy", str(tmp_path), "--rounds", "1"], capsys)
-    assert "config.json" in err
+    assert "--policy" in err and "has no config.json" in err
 
 
 def test_score_controller_folder_without_config_json(tmp_path, capsys):
