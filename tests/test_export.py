@@ -291,6 +291,7 @@ def test_cli_exports_and_describes(tmp_path, capsys):
          r"--out .*missing.*does not exist"),
         (["--policy", "shipped:ppo-sensing", "--out", "{tmp}"], r"--out .* is a folder"),
         (["--policy", "{tmp}"], r"--policy .* is not a checkpoint"),
+        (["--policy", "shipped:ppo-sensing", "--opset", "12"], r"--opset .*\[18, 23\]"),
     ],
 )  # fmt: skip
 def test_bad_input_is_a_value_error_naming_the_field(tmp_path, argv, message):

@@ -491,8 +491,8 @@ def export_policy(
     """
     check_format(format)
     path = check_out_path(out)
-    if isinstance(opset, bool) or not isinstance(opset, int) or not 17 <= opset <= 23:
-        raise ValueError(f"--opset must be an integer in [17, 23], got {opset!r}")
+    if isinstance(opset, bool) or not isinstance(opset, int) or not 18 <= opset <= 23:
+        raise ValueError(f"--opset must be an integer in [18, 23], got {opset!r}")
     resolved, meta = resolve_export_policy(spec)
     graph = policy_graph(resolved.policy)
     onnx, _ = _need_onnx()
@@ -560,7 +560,7 @@ def add_export_parser(subparsers) -> argparse.ArgumentParser:
     )
     parser.add_argument("--format", default="onnx", help="onnx (the only format so far)")
     parser.add_argument("--out", required=True, help="file to write, e.g. policy.onnx")
-    parser.add_argument("--opset", type=int, default=OPSET, help="ONNX opset (17-23)")
+    parser.add_argument("--opset", type=int, default=OPSET, help="ONNX opset (18-23)")
     parser.add_argument("--json", action="store_true", help="one JSON object on stdout")
     parser.set_defaults(func=cmd_export)
     return parser
