@@ -895,6 +895,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     demo.add_argument("--device", default="cpu")
     demo.set_defaults(func=cmd_demo)
+
+    from uavrl.export import add_export_parser  # onnx is imported only when export runs
+
+    add_export_parser(sub)
     return parser
 
 

@@ -18,7 +18,27 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from uavrl.core.env import BatchedEnv
+from uavrl.core.env import BatchedEnv, detach_action
+from uavrl.core.seeding import SEED_LIMIT, check_seed
+
+
+def _real_array(name: str, value: Any, integer: bool = False) -> np.ndarray:
+    """``value`` (a number, sequence, array or tensor) as a numpy array of real numbers, or
+    ``ValueError`` naming ``name``: complex numbers (whose imaginary part a cast would drop),
+    bools, strings and objects are refused, never cast."""
+    value = detach_action(value)
+    if isinstance(value, torch.Tensor):
+        value = value.cpu().numpy()
+    try:
+        array = np.asarray(value)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{name} must be a real numeric array, got {value!r}") from exc
+    kind = array.dtype.kind
+    allowed = "iu" if integer else "iuf"
+    if kind not in allowed:
+        what = "an integer" if integer else "a real numeric"
+        raise ValueError(f"{name} must be {what} array, got dtype {array.dtype} ({value!r})")
+    return array
 
 
 def _numpy(obs: Any, row: int | None = None) -> Any:
@@ -61,10 +81,12 @@ class SingleEnv(gym.Env):
         self.action_space = self.batched.single_action_space
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        if seed is not None:
+            check_seed(seed)
         super().reset(seed=seed)
         if seed is None and not getattr(self, "_seeded", False):
             # Gymnasium semantics: an unseeded first reset draws from np_random's entropy.
-            seed = int(self.np_random.integers(0, 2**63 - 1))
+            seed = int(self.np_random.integers(0, SEED_LIMIT))
         self._seeded = True
         obs, _ = self.batched.reset(seed=seed, options=options)
         return _numpy(obs, 0), {}
@@ -76,9 +98,16 @@ class SingleEnv(gym.Env):
                     f"action must be a dict with keys {sorted(self.action_space.spaces)}, "
                     f"got {action!r}"
                 )
-            batched_action = {k: np.asarray(v)[None] for k, v in action.items()}
+            batched_action = {
+                key: _real_array(
+                    f"action[{key!r}]",
+                    value,
+                    integer=not isinstance(self.action_space.spaces[key], gym.spaces.Box),
+                )[None]
+                for key, value in action.items()
+            }
         else:
-            action = np.asarray(action, dtype=np.float32)
+            action = _real_array("action", action).astype(np.float32)
             if action.shape != self.action_space.shape:
                 raise ValueError(
                     f"action must have shape {self.action_space.shape}, got {action.shape}"

@@ -96,8 +96,19 @@ def _is_int(value: Any) -> bool:
     return isinstance(value, int | np.integer) and not isinstance(value, bool | np.bool_)
 
 
+FLOAT32_MAX = float(np.finfo(np.float32).max)
+FLOAT32_TINY = float(np.finfo(np.float32).tiny)
+
+
 def _is_real(value: Any) -> bool:
-    return (_is_int(value) or isinstance(value, float | np.floating)) and math.isfinite(value)
+    """A finite int or float that float32 holds (the envs' state is float32: a larger value
+    would become inf in the first tensor it enters, a nonzero one below float32's smallest
+    normal number 0 or a denormal)."""
+    return (
+        (_is_int(value) or isinstance(value, float | np.floating))
+        and math.isfinite(value)
+        and (value == 0 or FLOAT32_TINY <= abs(value) <= FLOAT32_MAX)
+    )
 
 
 def _type_name(hint: Any) -> str:
@@ -148,6 +159,11 @@ def _matches(hint: Any, value: Any) -> bool:
     return True
 
 
+def _base(hint: Any) -> Any:
+    """``T`` of ``Annotated[T, ...]``; else ``hint``."""
+    return typing.get_args(hint)[0] if typing.get_origin(hint) is typing.Annotated else hint
+
+
 def _ranges(hint: Any) -> list[Range]:
     if typing.get_origin(hint) is typing.Annotated:
         return [m for m in typing.get_args(hint)[1:] if isinstance(m, Range)]
@@ -189,14 +205,35 @@ def check_field_types(config: Any) -> None:
             if enum_cls is not None:
                 allowed = ", ".join(repr(m.value) for m in enum_cls)
                 raise ValueError(f"{where} must be one of {allowed} (a {enum_cls.__name__}), {got}")
-            if typing.get_origin(hint) is None and hint is float and isinstance(value, float):
-                raise ValueError(f"{where} must be finite, {got}")
+            if (
+                _base(hint) is float
+                and isinstance(value, int | float)
+                and not isinstance(value, bool)
+            ):
+                raise ValueError(f"{where} must be finite and within float32's range, {got}")
             raise ValueError(f"{where} must be of type {_type_name(hint)}, {got}")
         for allowed in _ranges(hint):
             if value is not None and not allowed.contains(value):
                 raise ValueError(f"{where} must be in {allowed}, got {value!r}")
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             check_field_types(value)
+
+
+MAX_SUBSTEPS = 100
+"""Most physics steps per agent step a task config may ask for (``physics_hz / agent_hz``):
+beyond it one ``step`` would run for seconds (a likely unit mistake, e.g. kHz for Hz)."""
+
+
+def check_substeps(config: Any) -> int:
+    """``physics_hz / agent_hz`` of ``config`` as an int in ``[1, MAX_SUBSTEPS]``, or
+    ``ValueError`` naming both fields (the ratio must be a whole number)."""
+    ratio = config.physics_hz / config.agent_hz
+    if abs(ratio - round(ratio)) > 1e-9 or not 1 <= round(ratio) <= MAX_SUBSTEPS:
+        raise ValueError(
+            f"physics_hz ({config.physics_hz}) must be a whole multiple of agent_hz "
+            f"({config.agent_hz}), from 1 to {MAX_SUBSTEPS} physics steps per agent step"
+        )
+    return round(ratio)
 
 
 def parse_field_value(cls: type, name: str, raw: str) -> Any:

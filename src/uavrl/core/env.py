@@ -20,6 +20,10 @@ with these uavrl-specific guarantees:
 * Randomness only from ``self.generator``, seeded in ``reset(seed)``: same seed, same
   trajectory, bit for bit, on the same device.
 * Input is validated here, at the boundary; subclasses trust it.
+* **No autograd**: an action tensor that carries autograd history (a policy output computed
+  without ``torch.no_grad``) is detached, and ``reset``/``step`` run under ``torch.no_grad``,
+  so observations, rewards and the env's state never hold a graph (the simulation is not
+  differentiable; a graph kept across steps would grow without bound).
 
 A task subclasses :class:`BatchedEnv` and implements four hooks: ``_reset_envs`` (draw new
 initial states for a boolean mask), ``_advance`` (apply a validated action and integrate the
@@ -37,6 +41,8 @@ import numpy as np
 import torch
 from gymnasium.vector import AutoresetMode
 from gymnasium.vector.utils import batch_space
+
+from uavrl.core.seeding import check_seed
 
 
 @dataclass(frozen=True)
@@ -65,10 +71,39 @@ def where_rows(mask: torch.Tensor, new: Any, old: Any) -> Any:
 
 
 def resolve_device(device: str | torch.device | None) -> torch.device:
-    """``None`` or ``"auto"`` picks CUDA when present, else the CPU."""
+    """``None`` or ``"auto"`` picks CUDA when present, else the CPU; ``ValueError`` for a
+    string that names no device, a device type torch was not built with, or a CUDA device
+    that is not present."""
     if device is None or device == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    return torch.device(device)
+    if not isinstance(device, str | torch.device):
+        raise ValueError(f"device must be a string such as 'cpu' or 'cuda:0', got {device!r}")
+    try:
+        resolved = torch.device(device)
+    except (RuntimeError, ValueError, TypeError):
+        raise ValueError(
+            f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {device!r}"
+        ) from None
+    if resolved.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"device {device!r}: CUDA is not available on this machine")
+        if resolved.index is not None and resolved.index >= torch.cuda.device_count():
+            raise ValueError(
+                f"device {device!r}: this machine has {torch.cuda.device_count()} CUDA device(s)"
+            )
+    elif resolved.type not in ("cpu", "mps"):
+        raise ValueError(f"device must be 'auto', 'cpu', 'cuda' or 'cuda:N', got {device!r}")
+    return resolved
+
+
+def detach_action(action: Any) -> Any:
+    """``action`` without autograd history: a tensor detached, a dict's tensors detached,
+    anything else unchanged (validated later)."""
+    if isinstance(action, torch.Tensor):
+        return action.detach()
+    if isinstance(action, dict):
+        return {key: detach_action(value) for key, value in action.items()}
+    return action
 
 
 class BatchedEnv(gym.vector.VectorEnv):
@@ -144,12 +179,16 @@ class BatchedEnv(gym.vector.VectorEnv):
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[torch.Tensor, dict[str, Any]]:
-        """Reset every sub-env; ``seed`` reseeds ``self.generator``, ``options`` are per task."""
+        """Reset every sub-env; ``seed`` (an integer in ``[0, 2**32)``, see
+        :func:`~uavrl.core.seeding.check_seed`) reseeds ``self.generator``, ``options`` are
+        per task."""
         if seed is not None:
-            if not isinstance(seed, int | np.integer) or seed < 0:
-                raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
-            self.generator.manual_seed(int(seed))
+            self.generator.manual_seed(check_seed(seed))
         options = self._validate_options(options)
+        with torch.no_grad():
+            return self._reset_all(options)
+
+    def _reset_all(self, options: dict[str, Any]) -> tuple[torch.Tensor, dict[str, Any]]:
         self._apply_options(options)
         everyone = torch.ones(self.num_envs, dtype=torch.bool, device=self.device)
         self._reset_envs(everyone, options)
@@ -164,7 +203,13 @@ class BatchedEnv(gym.vector.VectorEnv):
     ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, dict[str, Any]]:
         if self._needs_reset:
             raise RuntimeError("call reset() before step()")
-        action = self.validate_action(action)
+        action = self.validate_action(detach_action(action))
+        with torch.no_grad():
+            return self._step_validated(action)
+
+    def _step_validated(
+        self, action: Any
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, dict[str, Any]]:
         self._advance(action)
         outcome = self._evaluate()
         self.episode_return += outcome.reward

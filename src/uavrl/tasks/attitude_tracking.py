@@ -115,7 +115,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-from uavrl.core.config import apply_overrides
+from uavrl.core.config import apply_overrides, check_substeps
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.fixed_wing import (
     FixedWingParams,
@@ -322,12 +322,7 @@ class AttitudeTrackingConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {value!r}")
-        ratio = self.physics_hz / self.agent_hz
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(
-                f"physics_hz ({self.physics_hz}) must be an integer multiple of "
-                f"agent_hz ({self.agent_hz})"
-            )
+        check_substeps(self)
         if not self.first_step_time < self.second_step_time < self.episode_time:
             raise ValueError(
                 "step times must satisfy 0 < first_step_time < second_step_time < episode_time, "

@@ -116,13 +116,13 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from uavrl.core.config import apply_overrides, coerce_enum
+from uavrl.core.config import Range, apply_overrides, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.kinematic import KinematicState, kinematic_step, load_kinematic_params
 from uavrl.sensors.radio import (
@@ -173,9 +173,9 @@ class AllocationMode(enum.StrEnum):
 class IoTCollectionConfig:
     """Everything that defines an IoT data-collection scenario (SI units)."""
 
-    num_devices: int = 10
+    num_devices: Annotated[int, Range(1, 256)] = 10
     """Ground devices D (>= 1)."""
-    num_channels: int = 3
+    num_channels: Annotated[int, Range(1, 32)] = 3
     """Radio channels K (>= 1)."""
     layout: Layout = Layout.MIXED
     """Device layout: A, B, C, D, random, or mixed (one of A-D per episode)."""
@@ -239,10 +239,6 @@ class IoTCollectionConfig:
 
     def validate(self) -> IoTCollectionConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
-        for name in ("num_devices", "num_channels"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
         if not isinstance(self.layout, Layout):
             raise ValueError(
                 f"layout must be one of {[m.value for m in Layout]}, got {self.layout!r}"
@@ -406,6 +402,12 @@ class IoTCollectionEnv(BatchedEnv):
         cfg = self.config
         n_dev, k = cfg.num_devices, cfg.num_channels
         self.aircraft = load_kinematic_params(cfg.aircraft)
+        if not self.aircraft.min_speed <= cfg.initial_speed <= self.aircraft.max_speed:
+            raise ValueError(
+                f"initial_speed must be within {cfg.aircraft!r}'s speed range "
+                f"[{self.aircraft.min_speed:g}, {self.aircraft.max_speed:g}] m/s, "
+                f"got {cfg.initial_speed!r}"
+            )
         # Bounds the scaled state cannot leave: the UAV stays within region_margin of the
         # region (else the episode ends) and its speed within the airframe's maximum.
         pos_hi = 1.0 + cfg.region_margin / cfg.region_size + 0.1

@@ -111,13 +111,13 @@ import enum
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import Annotated, Any, NamedTuple
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from uavrl.core.config import apply_overrides, coerce_enum
+from uavrl.core.config import Range, apply_overrides, check_substeps, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.fixed_wing import (
     FixedWingState,
@@ -317,19 +317,19 @@ class RunwayLandingConfig:
     """Steady wind across the runway, m/s, from its right (negative: from its left)."""
     turbulence: Turbulence = Turbulence.NONE
     """Dryden turbulence level: none, light, moderate, severe."""
-    camera_width: int = 64
+    camera_width: Annotated[int, Range(8, 1024)] = 64
     """Pixels."""
-    camera_height: int = 64
+    camera_height: Annotated[int, Range(8, 1024)] = 64
     """Pixels."""
     camera_fov_deg: float = 60.0
     """Horizontal field of view, deg."""
     camera_tilt_deg: float = 6.0
     """Optical axis below the body x axis, deg."""
-    camera_supersample: int = 1
+    camera_supersample: Annotated[int, Range(1, 8)] = 1
     """Subpixels per pixel side (anti-aliasing)."""
     camera_noise: float = 0.0
     """Gaussian sensor noise std, grey levels."""
-    frame_stack: int = 3
+    frame_stack: Annotated[int, Range(1, 16)] = 3
     """Frames in an image observation."""
     compile_physics: bool = False
     """torch.compile the RK4 step of the full batch (faster at large batches on a CPU)."""
@@ -362,13 +362,7 @@ class RunwayLandingConfig:
                 raise ValueError(f"need {lo} <= {hi}, got {getattr(self, lo)}, {getattr(self, hi)}")
         if not self.glide_slope_deg < 15.0:
             raise ValueError(f"glide_slope_deg must be in (0, 15), got {self.glide_slope_deg}")
-        ratio = self.physics_hz / self.agent_hz
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(f"physics_hz must be a multiple of agent_hz, got {ratio:g}")
-        for name in ("camera_width", "camera_height", "frame_stack", "camera_supersample"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+        check_substeps(self)
         if not math.isfinite(self.crosswind):
             raise ValueError(f"crosswind must be finite, got {self.crosswind}")
         if not 0.0 < self.camera_fov_deg < 180.0:  # a camera that looks at nothing

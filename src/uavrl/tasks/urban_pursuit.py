@@ -57,13 +57,13 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Annotated, Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from uavrl.core.config import apply_overrides, coerce_enum
+from uavrl.core.config import Range, apply_overrides, check_substeps, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
 from uavrl.physics.quadrotor import (
     ControllerGains,
@@ -136,7 +136,7 @@ class UrbanPursuitConfig:
     """Velocity mode: action 1 commands this climb/descent speed (m/s)."""
     max_body_rate: float = 3.0
     """Raw mode: action 1 commands this body rate (rad/s)."""
-    num_horizontal_rays: int = 16
+    num_horizontal_rays: Annotated[int, Range(1, 720)] = 16
     """Horizontal rays, evenly spaced from north clockwise."""
     ray_up: bool = True
     """Add a ray straight up."""
@@ -144,7 +144,7 @@ class UrbanPursuitConfig:
     """Add a ray straight down."""
     ray_max_range: float = 20.0
     """Rays are clipped at this range (m)."""
-    num_background_buildings: int = 12
+    num_background_buildings: Annotated[int, Range(0, 256)] = 12
     """Background city blocks kept away from the drone-target corridor."""
     shaping_per_metre: float = 0.1
     """Reward per metre of decrease in drone-target distance."""
@@ -190,14 +190,14 @@ class UrbanPursuitConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and value > 0 and math.isfinite(value)):
                 raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-        ratio = self.physics_hz / self.agent_hz
-        if abs(ratio - round(ratio)) > 1e-9:
-            raise ValueError(
-                f"physics_hz ({self.physics_hz}) must be an integer multiple of "
-                f"agent_hz ({self.agent_hz})"
-            )
+        check_substeps(self)
         if self.start_distance_max < self.start_distance_min:
             raise ValueError("start_distance_max must be >= start_distance_min")
+        if self.max_distance <= self.start_distance_max:
+            raise ValueError(
+                f"max_distance ({self.max_distance}) must exceed start_distance_max "
+                f"({self.start_distance_max}): every episode would fail at its first step"
+            )
         if not 0 < self.start_altitude_min <= self.start_altitude_max < self.ceiling:
             raise ValueError(
                 "start altitudes must satisfy 0 < start_altitude_min <= start_altitude_max "
@@ -209,12 +209,6 @@ class UrbanPursuitConfig:
         if not isinstance(self.max_episode_steps, int) or self.max_episode_steps < 1:
             raise ValueError(
                 f"max_episode_steps must be an integer >= 1, got {self.max_episode_steps!r}"
-            )
-        if self.num_horizontal_rays < 1:
-            raise ValueError(f"num_horizontal_rays must be >= 1, got {self.num_horizontal_rays}")
-        if self.num_background_buildings < 0:
-            raise ValueError(
-                f"num_background_buildings must be >= 0, got {self.num_background_buildings}"
             )
         return self
 

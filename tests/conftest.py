@@ -1,0 +1,28 @@
+"""Suite-wide test settings.
+
+Hypothesis runs derandomized by default (profile ``ci``): the same examples on every machine
+and every run, so a green suite stays green and a failure reproduces. ``HYPOTHESIS_PROFILE=
+explore`` draws fresh examples (and more of them) to hunt for new failures.
+"""
+
+from __future__ import annotations
+
+import os
+
+from hypothesis import HealthCheck, settings
+
+settings.register_profile(
+    "ci",
+    derandomize=True,
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+    print_blob=True,
+)
+settings.register_profile(
+    "explore",
+    derandomize=False,
+    deadline=None,
+    max_examples=300,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
