@@ -36,6 +36,7 @@ from typing import Any
 # several times slower when another process shares the cores (common on 2-core machines).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+from uavrl.core.jsonio import json_text  # noqa: E402  (re-exported: uavrl.cli.json_text)
 from uavrl.tasks.registry import TaskSpec, all_tasks, get_task  # noqa: E402
 
 
@@ -150,22 +151,6 @@ MAX_NUM_ENVS = 1 << 20
 MAX_THREADS = 256
 MAX_BENCH_SECONDS = 24 * 3600.0
 """``bench --seconds`` is in ``(0, MAX_BENCH_SECONDS]``."""
-
-
-def json_text(payload: Any) -> str:
-    """``payload`` as strict JSON: NaN and +/-inf (not JSON; ``json.dumps`` would print a bare
-    ``NaN``) become ``null``, so every JSON the CLI prints or writes parses anywhere."""
-    return json.dumps(_finite_or_none(payload), allow_nan=False)
-
-
-def _finite_or_none(value: Any) -> Any:
-    if isinstance(value, float):
-        return value if math.isfinite(value) else None
-    if isinstance(value, dict):
-        return {k: _finite_or_none(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_finite_or_none(v) for v in value]
-    return value
 
 
 def _check_int_range(value: int, flag: str, low: int, high: int) -> int:

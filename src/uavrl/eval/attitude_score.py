@@ -40,7 +40,6 @@ method; :func:`run_attitude_score` hands it every step's transition before the n
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -50,6 +49,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from uavrl.core.jsonio import write_json
 from uavrl.core.policy import Policy, reset_state
 from uavrl.core.seeding import evaluation_seed
 
@@ -472,7 +472,7 @@ def score_policy(
         out.mkdir(parents=True, exist_ok=True)
         paths = plot_step_responses(traces, out / "attitude")
         payload["figures"] = [str(p) for p in paths]
-        (out / "score.json").write_text(json.dumps(payload, indent=2))
+        write_json(out / "score.json", payload)
     return payload
 
 
@@ -710,9 +710,7 @@ def write_report(results: dict[str, MethodResult], config: AttitudeEvalConfig, o
                     [label, int(r.online), change, *(f"{getattr(b, t):.3f}" for t in TERMS),
                      *(f"{getattr(b, t):.4f}" for t in SAFETY), b.episodes]
                 )  # fmt: skip
-    (out / "results.json").write_text(
-        json.dumps(ScoreProtocol().to_json(results, config), indent=2)
-    )
+    write_json(out / "results.json", ScoreProtocol().to_json(results, config))
     figures = []
     curves = {label: r.progress for label, r in results.items() if r.progress and not r.online}
     if curves:

@@ -12,7 +12,6 @@ planner) data collected against the number of channels and of devices.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -20,6 +19,7 @@ from typing import Any
 
 import torch
 
+from uavrl.core.jsonio import write_json
 from uavrl.core.policy import Policy, reset_state
 from uavrl.core.progress import progress_bar
 from uavrl.core.seeding import evaluation_seed
@@ -302,7 +302,7 @@ def write_report(
     payload = results_to_json(results)
     if sweeps:
         payload["planner_sweeps"] = sweeps
-    (out / "results.json").write_text(json.dumps(payload, indent=2))
+    write_json(out / "results.json", payload)
     _bar_chart(results, out / "data_per_layout.png")
     _paths(results, out / "flight_paths.png")
     text = ["# IoTCollection-v0 evaluation", "", markdown_table(results), ""]

@@ -13,7 +13,6 @@ approach of each case.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,6 +21,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from uavrl.core.jsonio import write_json
 from uavrl.core.policy import reset_state
 from uavrl.core.progress import progress_bar
 from uavrl.core.seeding import evaluation_seed
@@ -325,7 +325,7 @@ def write_report(results: dict[str, dict[str, CaseResult]], config, out_dir) -> 
             for case, r in per.items():
                 s = r.summary()
                 writer.writerow([label, case, *(f"{s[k]:.6g}" for k in keys)])
-    (out / "results.json").write_text(json.dumps(results_to_json(results), indent=2))
+    write_json(out / "results.json", results_to_json(results))
     plot_paths(results, config, out / "flight_paths.png")
     plot_strips(results, out / "camera_strips.png")
     text = ["# RunwayLanding-v0 evaluation", "", markdown_table(results), ""]

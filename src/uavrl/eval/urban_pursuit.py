@@ -10,7 +10,6 @@ plus the collision rate and the mean time to target.
 from __future__ import annotations
 
 import csv
-import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -18,6 +17,7 @@ from typing import Any
 
 import torch
 
+from uavrl.core.jsonio import write_json
 from uavrl.core.policy import Policy, reset_state
 from uavrl.core.progress import progress_bar
 from uavrl.core.seeding import evaluation_seed
@@ -218,7 +218,7 @@ def write_report(
                      f"{r.collision_rate:.4f}", f"{r.mean_time_to_target_s:.3f}",
                      f"{r.mean_path_length_m:.2f}", " ".join(map(str, r.successes_per_round))]
                 )  # fmt: skip
-    (out / "results.json").write_text(json.dumps(results_to_json(results), indent=2))
+    write_json(out / "results.json", results_to_json(results))
     plot_success_vs_density(results, out / "success_vs_density.png", trials)
     figures = ["![success vs density](success_vs_density.png)"]
     if learning_curves:
