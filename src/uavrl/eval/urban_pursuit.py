@@ -55,8 +55,7 @@ class PursuitEvalConfig:
         if not self.densities:
             raise ValueError("densities must not be empty")
         for d in self.densities:
-            if not 0 <= d <= 100:
-                raise ValueError(f"densities must each be in [0, 100] percent, got {d}")
+            check_density(d)
         if self.rounds < 1 or self.trials < 1:
             raise ValueError(f"rounds and trials must be >= 1, got {self.rounds}, {self.trials}")
         return self
@@ -353,15 +352,50 @@ def plot_learning_curves(curves: dict[str, Path], path: Path, smoothing_rows: in
 
 
 # ---------------------------------------------------------------------- the task's protocol
+DENSITY_STEP = 10
+"""Densities are whole multiples of this (percent): the env places ``round(d / 10)``
+corridor buildings, so 25 % would fly 30 %'s buildings under another label."""
+
+DENSITY_RULE = f"whole percents from 0 to 100 in steps of {DENSITY_STEP} (0, 10, ..., 100)"
+
+
+def check_density(value: Any) -> int:
+    """``value`` as a protocol density (an int in 0, 10, ..., 100); ``ValueError`` naming
+    the rule for a fraction (12.7 is not 12), NaN, infinity, out of range or off the step."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise ValueError(f"a density must be a number, got {value!r}; use {DENSITY_RULE}")
+    if not math.isfinite(value) or value != int(value):
+        raise ValueError(f"density {value!r} is not a whole percent; use {DENSITY_RULE}")
+    density = int(value)
+    if not 0 <= density <= 100 or density % DENSITY_STEP:
+        raise ValueError(f"density {density} is not offered; use {DENSITY_RULE}")
+    return density
+
+
 def parse_densities(text: str) -> tuple[int, ...]:
-    """``"0,20,40"`` -> ``(0, 20, 40)``; ``ValueError`` naming ``--densities``."""
-    try:
-        values = tuple(int(float(v)) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise ValueError(f"--densities must be comma-separated numbers, got {text!r}") from None
-    if not values or any(not 0 <= v <= 100 for v in values):
-        raise ValueError(f"--densities must each be in 0-100 (percent), got {text!r}")
-    return values
+    """``"0,20,40"`` -> ``(0, 20, 40)``; ``ValueError`` naming ``--densities`` and the allowed
+    values for anything else: an empty list or item, a word, a fraction (``12.7`` is refused,
+    not truncated), NaN or infinity, a value outside 0-100 or off the step of 10, a repeat."""
+    items = [v.strip() for v in text.split(",")]
+    if not any(items):
+        raise ValueError(f"--densities names no density; give {DENSITY_RULE}, e.g. 0,20,40")
+    values = []
+    for item in items:
+        try:
+            number = float(item)  # NaN, inf and 1e400 parse; check_density refuses them
+        except ValueError:
+            raise ValueError(
+                f"--densities: {item!r} in {text!r} is not a number; give {DENSITY_RULE}, "
+                "comma-separated"
+            ) from None
+        try:
+            values.append(check_density(number))
+        except ValueError as exc:
+            raise ValueError(f"--densities {text!r}: {exc}") from None
+    repeated = sorted({v for v in values if values.count(v) > 1})
+    if repeated:
+        raise ValueError(f"--densities {text!r} repeats {repeated}; give each density once")
+    return tuple(values)
 
 
 class DensityProtocol:
