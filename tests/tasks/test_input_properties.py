@@ -294,3 +294,35 @@ def _tensors(value) -> list[torch.Tensor]:
     if dataclasses.is_dataclass(value) and not isinstance(value, type):
         return [t for f in dataclasses.fields(value) for t in _tensors(getattr(value, f.name))]
     return []
+
+
+@pytest.mark.parametrize("task_name", TASKS)
+@pytest.mark.parametrize("device", ["nope", "gpu", "cuda:99", "", 3])
+def test_a_device_that_does_not_exist_is_a_value_error_naming_it(task_name, device):
+    if device == "cuda:99" and torch.cuda.device_count() > 99:
+        pytest.skip("this machine has 100 CUDA devices")
+    with pytest.raises(ValueError, match="device"):
+        uavrl.get_task(task_name).env_class(num_envs=2, device=device)
+
+
+@pytest.mark.parametrize("task_name", TASKS)
+def test_the_single_env_refuses_actions_a_cast_would_change(task_name):
+    """Through ``gymnasium.make``: a complex action would lose its imaginary part, a bool or
+    a string would become a number; each is a ValueError and the env still steps."""
+    env = gym.make(uavrl.get_task(task_name).env_id)
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    legal = env.action_space.sample()
+    if isinstance(legal, dict):
+        bad = [
+            {**legal, "path": legal["path"] + 0.5j},
+            {**legal, "path": np.ones_like(legal["path"], dtype=bool)},
+            {**legal, "allocation": legal["allocation"].astype(np.float64) + 0.5},
+        ]
+    else:
+        bad = [legal + 0.5j, legal.astype(bool), legal.astype(str), [None] * legal.size]
+    for action in bad:
+        with pytest.raises(ValueError, match="action"):
+            env.step(action)
+    obs, *_ = env.step(legal)
+    assert env.observation_space.contains(obs)

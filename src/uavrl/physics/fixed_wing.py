@@ -421,7 +421,7 @@ def _air_data_columns(ur: torch.Tensor, vv: torch.Tensor, wr: torch.Tensor):
     return va, alpha, beta
 
 
-def _lift_drag_coefficients(alpha: torch.Tensor, p: FixedWingParams):
+def lift_drag_coefficients(alpha: torch.Tensor, p: FixedWingParams):
     """Static ``C_L(alpha)`` (stall-blended) and ``C_D(alpha)``, each like ``alpha``."""
     m, a0 = p.stall_M, p.stall_alpha0
     # sigma = (1 + e1 + e2) / ((1 + e1)(1 + e2)) = 1/(1+e1) + 1/(1+e2) - 1/((1+e1)(1+e2)),
@@ -529,7 +529,7 @@ def _forces_moments_columns(vr, omega, actuators, down_body, params: FixedWingPa
     rate_bp = 0.25 * rho * p.wing_area * p.span * va * pr
     rate_br = 0.25 * rho * p.wing_area * p.span * va * rr
 
-    c_l, c_d = _lift_drag_coefficients(alpha, p)
+    c_l, c_d = lift_drag_coefficients(alpha, p)
     lift = qbar_s * (c_l + p.C_L_delta_e * de) + p.C_L_q * rate_c
     drag = qbar_s * (c_d + p.C_D_delta_e * de) + p.C_D_q * rate_c
     ca, sa = torch.cos(alpha), torch.sin(alpha)

@@ -123,6 +123,7 @@ from uavrl.physics.fixed_wing import (
     air_data,
     compiled_rk4_step,
     forces_and_moments,
+    lift_drag_coefficients,
     load_fixed_wing_params,
     rk4_step,
 )
@@ -375,6 +376,15 @@ def wrap_angle(x: torch.Tensor) -> torch.Tensor:
     return torch.remainder(x + math.pi, 2.0 * math.pi) - math.pi
 
 
+def stall_speed(params: FixedWingParams) -> float:
+    """Level-flight stall speed (m/s) of an airframe: ``sqrt(2 m g / (rho S C_L,max))`` with
+    ``C_L,max`` the peak of the model's stall-blended lift curve over ``[0, stall_alpha0]``
+    (below it no angle of attack holds the aircraft up, so no trim exists)."""
+    alpha = torch.linspace(0.0, params.stall_alpha0, 256, dtype=torch.float64)
+    c_l_max = float(lift_drag_coefficients(alpha, params)[0].max())
+    return math.sqrt(2.0 * params.mass * params.gravity / (params.rho * params.wing_area * c_l_max))
+
+
 class AttitudeTrackingEnv(BatchedEnv):
     """Batched attitude tracking; see the module docstring for spaces, reward and cost.
 
@@ -409,6 +419,12 @@ class AttitudeTrackingEnv(BatchedEnv):
         self.params = nominal
         #: Airframes of the three parameter groups: nominal, aero_error, mass_cg.
         self.group_params = (nominal, aero_error_params(nominal), mass_cg_params(nominal))
+        slowest = max(stall_speed(params) for params in self.group_params)
+        if cfg.speed_min - 1.0 < slowest:  # the trim table starts 1 m/s below speed_min
+            raise ValueError(
+                f"speed_min must be at least 1 m/s above {cfg.aircraft!r}'s stall speed "
+                f"({slowest:.1f} m/s, the slowest of its parameter groups), got {cfg.speed_min!r}"
+            )
         self._trim_tables: dict[int, TrimTable] = {}
         self.change = cfg.change
         self.substeps = round(cfg.physics_hz / cfg.agent_hz)
