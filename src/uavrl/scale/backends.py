@@ -1,0 +1,278 @@
+"""Where trials run: a local process pool (default, no Ray needed) or Ray (local or a cluster).
+
+A *trial* is one call ``trial_fn(spec) -> dict`` on a JSON-ready ``spec``: one batched env
+and one learner, pinned to the CPUs (and GPU share) the backend gives it. Both backends run
+the same function on the same specs and return ``{trial id: result}``; a trial that raises is
+returned as ``{"status": "error", "error": ..., "traceback": ...}`` and never stops the
+others.
+
+* :class:`LocalBackend`: ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` start
+  method (a fresh interpreter per worker: no forked torch threads), ``cpus // cpus_per_trial``
+  workers.
+* :class:`RayBackend`: ``ray.init()`` with ``num_cpus=cpus`` on this machine (loopback only),
+  or ``address="auto"|"HOST:PORT"`` to join a running cluster; each trial is a Ray task
+  declaring ``num_cpus=cpus_per_trial`` and, where CUDA is present, ``num_gpus=gpus_per_trial``
+  (fractional: several trials share a GPU). Ray is an optional extra: ``pip install
+  uavrl[ray]``.
+
+Each trial sets ``torch.set_num_threads(cpus_per_trial)`` (:func:`pin_threads`) before any
+work, under both backends, so that the same spec gives the same numbers under either.
+"""
+
+from __future__ import annotations
+
+import multiprocessing
+import os
+import socket
+import traceback
+from collections.abc import Callable, Iterable
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import dataclass
+
+INSTALL_RAY = 'Ray is not installed; install it with: pip install "uavrl[ray]"'
+BACKENDS = ("local", "ray")
+ADDRESS_TIMEOUT_S = 3.0
+"""How long ``--address HOST:PORT`` may take to accept a TCP connection before it is called
+unreachable."""
+
+
+@dataclass(frozen=True)
+class Resources:
+    """What the whole run may use and what each trial declares."""
+
+    cpus: int
+    """CPUs the run may use (local pool size x cpus_per_trial; Ray's ``num_cpus``)."""
+    cpus_per_trial: int = 1
+    """CPUs each trial declares; also its torch threads."""
+    gpus_per_trial: float = 0.0
+    """GPU share each trial declares (0 without CUDA; e.g. 0.25: four trials per GPU)."""
+
+    def validate(self) -> Resources:
+        for name in ("cpus", "cpus_per_trial"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(
+                    f"--{name.replace('_', '-')} must be an integer >= 1, got {value!r}"
+                )
+        if self.cpus_per_trial > self.cpus:
+            raise ValueError(
+                f"--cpus-per-trial {self.cpus_per_trial} is more than --cpus {self.cpus}: no "
+                "trial could ever be scheduled"
+            )
+        if not 0.0 <= self.gpus_per_trial <= 1.0:  # NaN fails too
+            raise ValueError(f"--gpus-per-trial must be in [0, 1], got {self.gpus_per_trial}")
+        return self
+
+    @property
+    def parallel(self) -> int:
+        """Trials running at once on the CPUs given."""
+        return max(1, self.cpus // self.cpus_per_trial)
+
+
+def default_gpus_per_trial(parallel: int) -> float:
+    """A fair GPU share per trial when CUDA is present (``1/parallel`` of one GPU), else 0."""
+    try:
+        import torch
+
+        if torch.cuda.is_available():
+            return round(1.0 / max(1, parallel), 4)
+    except ImportError:  # pragma: no cover - torch is a dependency
+        pass
+    return 0.0
+
+
+def pin_threads(cpus: int) -> None:
+    """Torch threads of this process = the CPUs its trial declared."""
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    import torch
+
+    torch.set_num_threads(max(1, int(cpus)))
+
+
+def _guarded(trial_fn: Callable[[dict], dict], spec: dict, cpus: int) -> dict:
+    """``trial_fn(spec)`` with threads pinned; an exception becomes an error result."""
+    try:
+        pin_threads(cpus)
+        return trial_fn(spec)
+    except Exception as exc:  # noqa: BLE001 - a trial's failure is reported, not raised
+        return {
+            "id": spec.get("id"),
+            "status": "error",
+            "error": f"{type(exc).__name__}: {exc}",
+            "traceback": traceback.format_exc(),
+        }
+
+
+class LocalBackend:
+    """A process pool on this machine (``spawn``); no Ray needed."""
+
+    name = "local"
+
+    def __init__(self, resources: Resources):
+        self.resources = resources.validate()
+
+    def describe(self) -> str:
+        r = self.resources
+        return f"local process pool: {r.parallel} worker(s) x {r.cpus_per_trial} CPU"
+
+    def run(
+        self,
+        trial_fn: Callable[[dict], dict],
+        specs: Iterable[dict],
+        on_result: Callable[[dict], None] | None = None,
+    ) -> dict[str, dict]:
+        specs = list(specs)
+        results: dict[str, dict] = {}
+        if not specs:
+            return results
+        workers = min(self.resources.parallel, len(specs))
+        context = multiprocessing.get_context("spawn")
+        cpus = self.resources.cpus_per_trial
+        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+            futures = {pool.submit(_guarded, trial_fn, spec, cpus): spec for spec in specs}
+            for future in as_completed(futures):
+                spec = futures[future]
+                try:
+                    result = future.result()
+                except Exception as exc:  # noqa: BLE001 - a worker died (killed, out of memory)
+                    result = {
+                        "id": spec["id"],
+                        "status": "error",
+                        "error": f"worker process failed: {type(exc).__name__}: {exc}",
+                        "traceback": "",
+                    }
+                results[spec["id"]] = result
+                if on_result is not None:
+                    on_result(result)
+        return results
+
+    def close(self) -> None:
+        pass
+
+
+def check_address(address: str, timeout_s: float = ADDRESS_TIMEOUT_S) -> str:
+    """``address`` (``auto`` or ``HOST:PORT``) checked before Ray is asked to join it: a
+    ``HOST:PORT`` must accept a TCP connection within ``timeout_s``; ``ValueError`` naming
+    ``--address`` otherwise (no hang)."""
+    address = address.strip()
+    if address == "auto":
+        return address
+    host, sep, port_text = address.removeprefix("ray://").rpartition(":")
+    if not sep or not host or not port_text.isdigit() or not 0 < int(port_text) < 65536:
+        raise ValueError(
+            f"--address must be auto or HOST:PORT (e.g. 10.0.0.1:6379), got {address!r}"
+        )
+    try:
+        with socket.create_connection((host, int(port_text)), timeout=timeout_s):
+            pass
+    except OSError as exc:
+        reason = exc.strerror or str(exc) or type(exc).__name__
+        raise ValueError(
+            f"--address {address}: no Ray head reachable there within {timeout_s:g} s "
+            f"({reason}); start one with `ray start --head --port={port_text}` or check the "
+            "address"
+        ) from None
+    return address
+
+
+class RayBackend:
+    """Trials as Ray tasks, on a local Ray runtime or a cluster joined with ``address``."""
+
+    name = "ray"
+
+    def __init__(self, resources: Resources, address: str | None = None):
+        self.resources = resources.validate()
+        try:
+            import ray
+        except ImportError:
+            raise ValueError(f"--backend ray: {INSTALL_RAY}") from None
+        self._ray = ray
+        self._owns_runtime = False
+        if address is not None:
+            check_address(address)
+        if ray.is_initialized():
+            pass  # an embedding program (or a test) started Ray: use it as it is
+        elif address is None:
+            ray.init(
+                num_cpus=resources.cpus,
+                include_dashboard=False,
+                log_to_driver=False,
+                configure_logging=False,
+                _node_ip_address="127.0.0.1",
+            )
+            self._owns_runtime = True
+        else:
+            try:
+                ray.init(address=address, log_to_driver=False, configure_logging=False)
+            except (ConnectionError, RuntimeError, TimeoutError) as exc:
+                raise ValueError(f"--address {address}: cannot join a Ray cluster: {exc}") from None
+            self._owns_runtime = True
+        total = ray.cluster_resources()
+        cpus = float(total.get("CPU", 0.0))
+        gpus = float(total.get("GPU", 0.0))
+        if resources.cpus_per_trial > cpus:
+            raise ValueError(
+                f"--cpus-per-trial {resources.cpus_per_trial} is more than the cluster's "
+                f"{cpus:g} CPUs: no trial could be scheduled"
+            )
+        if resources.gpus_per_trial > gpus:
+            raise ValueError(
+                f"--gpus-per-trial {resources.gpus_per_trial:g} asks for a GPU the cluster does "
+                f"not have ({gpus:g} GPUs)"
+            )
+        self._cluster = {"CPU": cpus, "GPU": gpus}
+
+    def describe(self) -> str:
+        r = self.resources
+        return (
+            f"Ray: {self._cluster['CPU']:g} CPUs, {self._cluster['GPU']:g} GPUs; each trial "
+            f"{r.cpus_per_trial} CPU, {r.gpus_per_trial:g} GPU"
+        )
+
+    def run(
+        self,
+        trial_fn: Callable[[dict], dict],
+        specs: Iterable[dict],
+        on_result: Callable[[dict], None] | None = None,
+    ) -> dict[str, dict]:
+        ray = self._ray
+        r = self.resources
+        remote = ray.remote(num_cpus=r.cpus_per_trial, num_gpus=r.gpus_per_trial, max_retries=2)(
+            _guarded
+        )
+        pending = {remote.remote(trial_fn, spec, r.cpus_per_trial): spec for spec in specs}
+        results: dict[str, dict] = {}
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                spec = pending.pop(ref)
+                try:
+                    result = ray.get(ref)
+                except Exception as exc:  # noqa: BLE001 - the worker died after its retries
+                    result = {
+                        "id": spec["id"],
+                        "status": "error",
+                        "error": f"Ray task failed: {type(exc).__name__}: {exc}",
+                        "traceback": "",
+                    }
+                results[spec["id"]] = result
+                if on_result is not None:
+                    on_result(result)
+        return results
+
+    def close(self) -> None:
+        if self._owns_runtime:
+            self._ray.shutdown()
+            self._owns_runtime = False
+
+
+def make_backend(name: str, resources: Resources, address: str | None = None):
+    """The backend called ``name`` (``local`` or ``ray``); ``ValueError`` for anything else,
+    for ``--address`` without Ray, and for Ray missing."""
+    if name not in BACKENDS:
+        raise ValueError(f"unknown --backend {name!r}; known: {', '.join(BACKENDS)}")
+    if name == "local":
+        if address is not None:
+            raise ValueError("--address joins a Ray cluster; use it with --backend ray")
+        return LocalBackend(resources)
+    return RayBackend(resources, address)
