@@ -16,7 +16,11 @@ baselines, evaluation protocols and viewer adapters.
 problem (and the flag) and exit with status 2, before any long work: outputs (``--out``) are
 created and probed writable first. JSON (``--json``, ``bench --out``) is strict: a NaN or
 infinite number is written as ``null``. A run folder is append-only history: ``--resume``
-keeps ``progress.csv``'s rows up to the checkpoint and adds a line to ``command.txt``.
+keeps ``progress.csv``'s rows up to the checkpoint and adds a line to ``command.txt``, and
+continues with the checkpoint's config and env settings (a change to either, by ``--set``,
+``--preset``, task flags or ``--env-set``, is refused unless ``--allow-config-change``); a
+run that would write over a checkpoint already in ``--out`` is refused unless
+``--overwrite``.
 """
 
 from __future__ import annotations
@@ -29,6 +33,7 @@ import os
 import shlex
 import sys
 import time
+from enum import Enum
 from pathlib import Path
 from typing import Any
 
@@ -319,6 +324,8 @@ def cmd_train(args: argparse.Namespace) -> int:
         **_task_options(args, task, "train"),
         **_env_overrides(args.env_set, task),
     }
+    if resume is not None:
+        env_kwargs = _resume_env_kwargs(args, task, recipe, resume)
     if args.out is not None and not args.out.strip():
         raise UsageError("--out is empty; give a folder")
     import torch
@@ -332,6 +339,7 @@ def cmd_train(args: argparse.Namespace) -> int:
     # Created only once every argument is known good (no empty run folder for a typo), and
     # probed before the first step.
     out = Path(args.out or f"runs/{task.name}-{args.algo}-{time.strftime('%Y%m%d-%H%M%S')}")
+    _check_no_checkpoint_to_overwrite(out, resume, args.overwrite)
     _check_writable_dir(out, "--out")
     if resume is not None:
         _carry_history(resume, out)
@@ -469,6 +477,93 @@ def _resume_config(args: argparse.Namespace, task: TaskSpec, recipe, config: Any
             f"it (got {config.steps}), else nothing would be trained"
         )
     return path, config
+
+
+def _check_no_checkpoint_to_overwrite(out: Path, resume: Path | None, overwrite: bool) -> None:
+    """A run that would write its checkpoint over one already in ``out`` (a fresh run, or a
+    resume of another folder's checkpoint) is refused unless ``--overwrite``: ``out`` is a
+    run folder whose training would be lost. Resuming ``out``'s own checkpoint is fine."""
+    from uavrl.algos.checkpoint import CONFIG_FILE
+    from uavrl.algos.training import CHECKPOINT_DIR
+
+    if overwrite:
+        return
+    existing = out / CHECKPOINT_DIR
+    # A save killed between its two renames leaves only .checkpoint.old-* (restored at start).
+    held = existing.exists() or any(
+        (old / CONFIG_FILE).is_file() for old in out.glob(f".{CHECKPOINT_DIR}.old-*")
+    )
+    if not held:
+        return
+    if resume is not None and existing.exists() and resume.resolve() == existing.resolve():
+        return
+    step = ""
+    try:
+        step = f" at step {int(json.loads((existing / CONFIG_FILE).read_text())['step'])}"
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    doing = "resuming another checkpoint into it" if resume is not None else "a fresh run"
+    raise UsageError(
+        f"--out {str(out)!r} already holds a checkpoint{step}; {doing} would overwrite it. "
+        f"Continue that run with --resume {shlex.quote(str(out))}, choose a new --out folder, "
+        "or pass --overwrite to replace it"
+    )
+
+
+def _json_value(value: Any) -> Any:
+    if isinstance(value, Enum):
+        return value.value
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return dataclasses.asdict(value)
+    return str(value)
+
+
+def _resume_env_kwargs(args: argparse.Namespace, task: TaskSpec, recipe, resume: Path):
+    """The env kwargs of ``train --resume``: the checkpoint's, with the task flags and
+    ``--env-set`` given on this command line applied (a flag left at its default keeps the
+    checkpoint's value). Any difference from the checkpoint's is refused, listed with the
+    flag that made it, unless ``--allow-config-change``."""
+    from uavrl.algos.checkpoint import CheckpointError, load_checkpoint_metadata
+
+    try:
+        saved = load_checkpoint_metadata(resume).get("env_kwargs") or {}
+    except (ValueError, OSError) as exc:
+        raise UsageError(f"--resume {args.resume!r}: {exc}") from None
+    if not isinstance(saved, dict):
+        raise UsageError(
+            f"--resume {args.resume!r}: {CheckpointError.__name__}: its env_kwargs are not a "
+            "JSON object"
+        )
+    given = set(getattr(args, "given_task_flags", ()))
+    flags = {o.field: o for o in task.options if "train" in o.defaults}
+    explicit = {k: v for k, v in _task_options(args, task, "train").items() if k in given}
+    env_set = _env_overrides(args.env_set, task)
+    resumed = {**recipe.env_kwargs, **saved, **explicit, **env_set}
+    defaults = task.default_config()
+    keys = sorted(set(saved) | set(resumed))
+
+    def effective(kwargs: dict[str, Any]) -> dict[str, Any]:
+        full = {k: kwargs[k] if k in kwargs else getattr(defaults, k, None) for k in keys}
+        return json.loads(json.dumps(full, default=_json_value))
+
+    before, now = effective(saved), effective(resumed)
+    changed = [k for k in keys if before[k] != now[k]]
+    if changed and not args.allow_config_change:
+
+        def source(key: str) -> str:
+            if key in env_set:
+                return f"--env-set {key}"
+            if key in explicit:
+                return flags[key].flag
+            return f"{key} (the {args.algo} recipe's)"
+
+        details = ", ".join(f"{source(k)}: {before[k]!r} -> {now[k]!r}" for k in changed)
+        raise UsageError(
+            f"--resume {args.resume!r}: the env settings differ from the checkpoint's "
+            f"({details}); leave out those task flags and --env-set to keep the checkpoint's, "
+            "or pass --allow-config-change to train on with the new ones"
+        )
+    return resumed
 
 
 def _demonstrator(args: argparse.Namespace, task: TaskSpec, algorithm: str, env_kwargs: dict):
@@ -681,6 +776,17 @@ def cmd_trim(args: argparse.Namespace) -> int:
 
 
 # ---------------------------------------------------------------------- parser
+class _TaskFlag(argparse.Action):
+    """A task flag (``store``, or a switch with ``nargs=0`` storing ``const``) that also
+    records on the namespace that it was given (``given_task_flags``), so ``train --resume``
+    can tell ``--density 40`` from the flag's default."""
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, self.const if self.nargs == 0 else values)
+        given = tuple(getattr(namespace, "given_task_flags", ()))
+        namespace.given_task_flags = (*given, self.dest)
+
+
 def _add_task_parsers(
     command: argparse.ArgumentParser,
     name: str,
@@ -699,11 +805,16 @@ def _add_task_parsers(
         for option in task.options:
             if name not in option.defaults:
                 continue
-            kwargs: dict[str, Any] = {"dest": option.field, "help": option.help}
+            kwargs: dict[str, Any] = {
+                "dest": option.field,
+                "help": option.help,
+                "action": _TaskFlag,
+            }
             if option.action == "store":
                 kwargs.update(type=option.type, default=option.defaults[name])
-            else:
-                kwargs.update(action=option.action)
+            else:  # a switch: no value, stores True (store_true) or False (store_false)
+                flag_value = option.action == "store_true"
+                kwargs.update(nargs=0, const=flag_value, default=not flag_value)
             parser.add_argument(option.flag, **kwargs)
         if extra is not None:
             extra(task, parser)
@@ -737,7 +848,14 @@ def build_parser() -> argparse.ArgumentParser:
     common.add_argument(
         "--allow-config-change",
         action="store_true",
-        help="--resume with a --preset/--set/--seed config that differs from the checkpoint's",
+        help="--resume with a --preset/--set/--seed config, or task flags/--env-set env "
+        "settings, that differ from the checkpoint's",
+    )
+    common.add_argument(
+        "--overwrite",
+        action="store_true",
+        help="start afresh in an --out that already holds a checkpoint (its checkpoint and "
+        "progress.csv are replaced); without it such a run is refused",
     )
     common.add_argument(
         "--set", action="append", metavar="NAME=VALUE", help="override a config field"

@@ -497,9 +497,11 @@ def _train_demo_policies(out: Path, steps: int) -> tuple[list[str], dict[str, Pa
     jobs, specs, curves = [], [], {}
     for variant, sensing in (("ddpg-sensing", True), ("ddpg-linear", False)):
         run = out / variant
+        # --overwrite: a demo run again trains again, in its own folder
         argv = ["train", "urban-pursuit", "--algo", "ddpg", "--preset", "tuned",
                 "--steps", str(steps), "--num-envs", "16", "--seed", "1",
-                "--randomize-density", "--no-progress", "--out", str(run)]  # fmt: skip
+                "--randomize-density", "--no-progress", "--out", str(run),
+                "--overwrite"]  # fmt: skip
         argv += [] if sensing else ["--no-sensing"]
         print(f"== training {variant}: uavrl {' '.join(argv)}")
         env = {**os.environ, "OMP_NUM_THREADS": "1", "OMP_WAIT_POLICY": "PASSIVE"}
