@@ -44,6 +44,34 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+WAIT_GUARD_S = 60.0
+"""A wait in the page that stays false this long fails the run (a dead server, a broken page)."""
+
+
+def wait_in_page(page, condition: str):
+    """Until the JavaScript expression ``condition`` is truthy in ``page``; returns its value.
+
+    Not Playwright's ``wait_for_function``: it compiles its predicate with ``eval`` in the
+    page, which the viewer's Content-Security-Policy (no ``unsafe-eval``) refuses. The page is
+    measured under its real CSP (not ``bypass_csp``), so this sends the check as the source of
+    a function (compiled through the debugger protocol, outside the page's CSP) that
+    re-evaluates ``condition`` at every animation frame, as ``wait_for_function``'s default
+    polling did (the approach of ``tests/viewer/viewer_helpers.wait_in_page``).
+    """
+    script = f"""() => new Promise((resolve, reject) => {{
+      const guard = setTimeout(
+        () => reject(new Error("hung: " + {json.dumps(condition)} + " stayed false")),
+        {WAIT_GUARD_S * 1000:.0f});
+      const check = () => {{
+        let value;
+        try {{ value = ({condition}); }} catch (err) {{ clearTimeout(guard); reject(err); return; }}
+        if (value) {{ clearTimeout(guard); resolve(value); }} else requestAnimationFrame(check);
+      }};
+      check();
+    }})"""
+    return page.evaluate(script)
+
+
 def _stats(values: list[float]) -> dict[str, float]:
     if not values:
         return {}
@@ -81,7 +109,7 @@ def measure(
             browser = p.chromium.launch(executable_path=chromium, headless=True, args=FLAGS)
             page = browser.new_page(viewport={"width": viewport[0], "height": viewport[1]})
             page.goto(f"http://127.0.0.1:{port}/")
-            page.wait_for_function("window.uavrl && window.uavrl.frames > 10")
+            wait_in_page(page, "window.uavrl && window.uavrl.frames > 10")
             start = page.evaluate("[performance.now(), uavrl.frames]")
             renders = []
             t_end = time.monotonic() + seconds
@@ -96,13 +124,14 @@ def measure(
             for i in range(presses):
                 key = ("KeyW", "KeyD", "ArrowUp", "KeyS")[i % 4]
                 page.keyboard.down(key)
-                page.wait_for_function(
-                    "uavrl.lastFrame.input_seq >= 0 && uavrl.latencies.length >= " + str(2 * i + 1)
+                wait_in_page(
+                    page,
+                    "uavrl.lastFrame.input_seq >= 0 && uavrl.latencies.length >= " + str(2 * i + 1),
                 )
                 key_to_apply.append(page.evaluate("uavrl.lastFrame.input_latency_ms"))
                 time.sleep(0.15)
                 page.keyboard.up(key)
-                page.wait_for_function("uavrl.latencies.length >= " + str(2 * i + 2))
+                wait_in_page(page, "uavrl.latencies.length >= " + str(2 * i + 2))
                 key_to_apply.append(page.evaluate("uavrl.lastFrame.input_latency_ms"))
                 time.sleep(0.1)
             key_to_frame = page.evaluate("uavrl.latencies")
