@@ -1032,7 +1032,10 @@ def main(argv: list[str] | None = None) -> int:
             "--num-envs or smaller network sizes (--set ..._hidden)\n",
         )
     except KeyboardInterrupt:
-        print("\ninterrupted; the last checkpoint (if any) is intact", file=sys.stderr)
+        if args.command == "train":  # checkpoints are written atomically
+            print("\ninterrupted; the last checkpoint (if any) is intact", file=sys.stderr)
+        elif args.command != "record":  # record has said what its file holds
+            print("\ninterrupted", file=sys.stderr)
         return 130
     return 0
 

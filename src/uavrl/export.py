@@ -60,6 +60,8 @@ from typing import Any
 import torch
 from torch import nn
 
+from uavrl.core.jsonio import json_text
+
 EXPORT_FORMATS = ("onnx",)
 """Formats ``--format`` accepts."""
 OPSET = 18
@@ -570,7 +572,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     """``uavrl export``: export, then print where and what (inputs, outputs, check)."""
     result = export_policy(args.policy, args.out, format=args.format, opset=args.opset)
     if getattr(args, "json", False):
-        print(json.dumps(result.as_dict()))
+        print(json_text(result.as_dict()))
         return 0
 
     def line(info: TensorInfo) -> str:

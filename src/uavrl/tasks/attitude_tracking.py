@@ -341,6 +341,14 @@ class AttitudeTrackingConfig:
                 raise ValueError(
                     f"{lo} ({getattr(self, lo)}) must be <= {hi} ({getattr(self, hi)})"
                 )
+        trim_points = (self.speed_max - self.speed_min + 2.0) / self.trim_speed_step
+        if trim_points > MAX_TRIM_POINTS:  # each point is a Newton solve at the first reset
+            raise ValueError(
+                f"trim_speed_step ({self.trim_speed_step}) over [speed_min - 1, speed_max + 1] "
+                f"= [{self.speed_min - 1.0:g}, {self.speed_max + 1.0:g}] m/s gives "
+                f"{trim_points:.0f} trim points; at most {MAX_TRIM_POINTS} (raise the step or "
+                "narrow the speed range)"
+            )
         if self.pitch_step_max_deg >= self.pitch_limit_deg:
             raise ValueError("pitch_step_max_deg must be below pitch_limit_deg")
         if self.roll_limit_deg >= self.roll_terminate_deg:
@@ -374,6 +382,10 @@ def parse_config(
 def wrap_angle(x: torch.Tensor) -> torch.Tensor:
     """Angles wrapped to [-pi, pi)."""
     return torch.remainder(x + math.pi, 2.0 * math.pi) - math.pi
+
+
+MAX_TRIM_POINTS = 1000
+"""Most airspeeds in one trim table (``AttitudeTrackingConfig.trim_speed_step``)."""
 
 
 def stall_speed(params: FixedWingParams) -> float:
