@@ -41,40 +41,43 @@ def _values(outcome: dict) -> dict[int, float]:
 
 
 @pytest.fixture(scope="module")
-def local_runs(tmp_path_factory):
-    """``--seeds 1`` then ``--seeds 2`` into the same ``--out`` on the local backend, then
-    ``--seeds 2`` once more; result files' mtimes after each."""
+def local_run(tmp_path_factory):
+    """``--seeds 2`` on the local backend (a spawn process pool)."""
     out = tmp_path_factory.mktemp("local")
-    options = rep.ReproduceOptions(seeds=1, out=str(out), **TINY)
-    first = rep.reproduce(options)
-    mtimes_first = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("trials/*/result.json")}
-    second = rep.reproduce(rep.ReproduceOptions(seeds=2, out=str(out), **TINY))
-    mtimes_second = {p.parent.name: p.stat().st_mtime_ns for p in out.glob("trials/*/result.json")}
-    third = rep.reproduce(rep.ReproduceOptions(seeds=2, out=str(out), **TINY))
-    return out, (first, second, third), (mtimes_first, mtimes_second)
+    return out, rep.reproduce(rep.ReproduceOptions(seeds=2, out=str(out), **TINY))
 
 
 @pytest.fixture(scope="module")
-def ray_runtime():
-    """One local Ray runtime for this module: 2 CPUs, on loopback, no dashboard."""
-    ray = pytest.importorskip("ray")
-    ray.init(
-        num_cpus=2,
-        include_dashboard=False,
-        log_to_driver=False,
-        configure_logging=False,
-        _node_ip_address="127.0.0.1",
+def ray_runs(tmp_path_factory, ray_runtime):
+    """On the local Ray runtime, into one ``--out``: ``--seeds 1``, then ``--seeds 2`` with a
+    third trial that fails, then ``--seeds 2`` once more; result files' mtimes after each."""
+    out = tmp_path_factory.mktemp("ray")
+
+    def add_failing(specs):
+        broken = {**specs[0], "id": "broken-trial", "dir": str(out / "trials" / "broken")}
+        return [*specs, {**broken, "fail": "boom"}]
+
+    def mtimes():
+        return {p.parent.name: p.stat().st_mtime_ns for p in out.glob("trials/*/result.json")}
+
+    ray_tiny = {**TINY, "backend": "ray"}
+    first = rep.reproduce(rep.ReproduceOptions(seeds=1, out=str(out), **ray_tiny))
+    mtimes_first = mtimes()
+    second = rep.reproduce(
+        rep.ReproduceOptions(seeds=2, out=str(out), **ray_tiny), specs_hook=add_failing
     )
-    yield ray
-    ray.shutdown()
+    mtimes_second = mtimes()
+    second["report_text"] = Path(second["report"]).read_text()
+    third = rep.reproduce(rep.ReproduceOptions(seeds=2, out=str(out), **ray_tiny))
+    return out, (first, second, third), (mtimes_first, mtimes_second)
 
 
-def test_local_run_writes_report_with_interval(local_runs):
-    out, (first, second, _), _ = local_runs
-    assert first["failed"] == {} and second["failed"] == {}
+def test_local_run_writes_report_with_interval(local_run):
+    out, outcome = local_run
+    assert outcome["failed"] == {}
     for name in ("report.md", "summary.csv", "summary.json", f"{LINE}.png"):
         assert (out / name).is_file(), name
-    values = _values(second)
+    values = _values(outcome)
     assert sorted(values) == [1, 2]
     assert all(0.0 <= v <= 100.0 for v in values.values())
     summary = json.loads((out / "summary.json").read_text())
@@ -88,42 +91,38 @@ def test_local_run_writes_report_with_interval(local_runs):
     assert "97.2" in report  # the current table's number beside ours
 
 
-def test_interrupted_reproduce_resumes_without_rerunning(local_runs):
-    _, (first, second, third), (mtimes_first, mtimes_second) = local_runs
+def test_ray_backend_gives_the_local_numbers(local_run, ray_runs):
+    _, (_, second, _), _ = ray_runs
+    assert _values(second) == _values(local_run[1])  # same seeds, same numbers, bit for bit
+
+
+def test_interrupted_reproduce_resumes_without_rerunning(ray_runs):
+    _, (first, second, third), (mtimes_first, mtimes_second) = ray_runs
     (seed1,) = first["ran"]
     assert second["skipped"] == [seed1]
-    assert len(second["ran"]) == 1 and second["ran"][0] != seed1
+    assert sorted(second["ran"]) == sorted(["broken-trial", *(set(mtimes_second) - {seed1})])
     assert mtimes_second[seed1] == mtimes_first[seed1]  # never written again
     assert third["ran"] == [] and sorted(third["skipped"]) == sorted(mtimes_second)
     assert _values(third) == _values(second)
 
 
-def test_ray_backend_gives_the_local_numbers_and_reports_a_failing_trial(
-    local_runs, ray_runtime, tmp_path
-):
-    _, (_, second, _), _ = local_runs
-
-    def add_failing(specs):
-        broken = {**specs[0], "id": "broken-trial", "dir": str(tmp_path / "trials" / "broken")}
-        return [*specs, {**broken, "fail": "boom"}]
-
-    options = rep.ReproduceOptions(seeds=2, out=str(tmp_path), backend="ray", **TINY)
-    outcome = rep.reproduce(options, specs_hook=add_failing)
-    assert outcome["failed"] == {"broken-trial": "RuntimeError: boom"}
-    assert _values(outcome) == _values(second)  # same seeds, same numbers, bit for bit
-    error = json.loads((tmp_path / "trials" / "broken" / "error.json").read_text())
+def test_a_failing_trial_is_reported_and_does_not_stop_the_others(ray_runs, ray_runtime):
+    out, (_, second, _), _ = ray_runs
+    assert second["failed"] == {"broken-trial": "RuntimeError: boom"}
+    assert len(_values(second)) == 2  # both seeds finished beside it
+    error = json.loads((out / "trials" / "broken" / "error.json").read_text())
     assert "RuntimeError: boom" in error["traceback"]
-    assert "broken-trial" in (tmp_path / "report.md").read_text()
+    assert "`broken-trial`: RuntimeError: boom" in second["report_text"]
     assert ray_runtime.is_initialized()  # a runtime the backend did not start is left running
 
 
-def test_eval_only_replicate_zero_is_uavrl_eval(tmp_path):
+def test_eval_only_replicate_zero_is_uavrl_eval(ray_runtime, tmp_path):
     from uavrl.eval.policies import resolve_policy
     from uavrl.tasks.registry import get_task
 
     options = rep.ReproduceOptions(
         line=LINE, seeds=2, eval_only=True, eval_args="--layouts A --episodes 1",
-        cpus=2, out=str(tmp_path), progress=False,
+        cpus=2, out=str(tmp_path), progress=False, backend="ray",
     )  # fmt: skip
     values = _values(rep.reproduce(options))
     protocol = get_task(LINE).evaluation_protocol()

@@ -1,0 +1,68 @@
+"""``uavrl sweep`` on Ray Tune: a 2-trial grid on the local Ray runtime (2 CPUs, loopback)
+writes the best trial as a ``--set`` line; bad spaces are refused before Ray starts."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+import pytest
+
+from uavrl.scale import sweep
+
+
+def _args(tmp_path, space_text: str, *extra: str) -> argparse.Namespace:
+    space = tmp_path / "space.yaml"
+    space.write_text(space_text)
+    parser = argparse.ArgumentParser(prog="uavrl")
+    sweep.add_sweep_parser(parser.add_subparsers(dest="command", required=True))
+    argv = ["sweep", "iot-collection", "--algo", "lstm-hppo", "--space", str(space),
+            "--steps", "128", "--num-envs", "4", "--set", "rollout_steps=16", "--reports", "2",
+            "--metric", "train/value_loss", "--mode", "min", "--cpus", "2",
+            "--out", str(tmp_path / "out"), *extra]  # fmt: skip
+    return parser.parse_args(argv)
+
+
+def test_two_trial_grid_writes_the_best_set_line(ray_runtime, tmp_path):
+    args = _args(tmp_path, "lr: {grid: [0.0003, 0.003]}\n")
+    assert args.func(args) == 0
+    payload = json.loads((tmp_path / "out" / "best.json").read_text())
+    trials = payload["trials"]
+    assert sorted(t["config"]["lr"] for t in trials) == [0.0003, 0.003]
+    assert all(t["error"] is None and t["env_steps"] == 128 for t in trials)
+    best = min(trials, key=lambda t: t["metric"])
+    assert payload["best"]["config"] == best["config"]
+    set_line, command = (tmp_path / "out" / "best.txt").read_text().splitlines()
+    assert set_line == f"--set lr={best['config']['lr']!r}"
+    assert command.startswith("uavrl train iot-collection --algo lstm-hppo --set rollout_steps=16")
+    assert ray_runtime.is_initialized()
+
+
+@pytest.mark.parametrize(
+    ("space", "message"),
+    [
+        ("nope: {grid: [1]}\n", "HPPOConfig has no field 'nope'"),
+        ("lr: {grid: [fast]}\n", "bad value 'fast' for HPPOConfig.lr"),
+        ("rollout_steps: {grid: [2.7]}\n", "bad value '2.7' for HPPOConfig.rollout_steps"),
+        ("lr: {uniform: [0.1]}\n", "uniform needs [low, high] with low < high"),
+        ("lr: {normal: [0.1, 1]}\n", "unknown kind 'normal'"),
+        ("rollout_steps: {uniform: [8, 16]}\n", "uniform needs a float field"),
+        ("- lr\n", "must map config fields"),
+    ],
+)
+def test_bad_space_is_refused_before_ray(space, message, tmp_path):
+    args = _args(tmp_path, space)
+    with pytest.raises(ValueError) as info:
+        args.func(args)
+    assert message in str(info.value)
+
+
+def test_unknown_algo_and_missing_file(tmp_path):
+    args = _args(tmp_path, "lr: {grid: [0.001]}\n")
+    args.algo = "nope"
+    with pytest.raises(ValueError, match="unknown --algo 'nope' for iot-collection"):
+        args.func(args)
+    args = _args(tmp_path, "lr: {grid: [0.001]}\n")
+    args.space = str(tmp_path / "missing.yaml")
+    with pytest.raises(ValueError, match="no such file"):
+        args.func(args)
