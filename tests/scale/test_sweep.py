@@ -17,24 +17,33 @@ def _args(tmp_path, space_text: str, *extra: str) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="uavrl")
     sweep.add_sweep_parser(parser.add_subparsers(dest="command", required=True))
     argv = ["sweep", "iot-collection", "--algo", "lstm-hppo", "--space", str(space),
-            "--steps", "128", "--num-envs", "4", "--set", "rollout_steps=16", "--reports", "2",
+            "--steps", "128", "--num-envs", "4", "--set", "rollout_steps=8",
+            "--set", "log_every=16", "--reports", "2",
             "--metric", "train/value_loss", "--mode", "min", "--cpus", "2",
             "--out", str(tmp_path / "out"), *extra]  # fmt: skip
     return parser.parse_args(argv)
 
 
-def test_two_trial_grid_writes_the_best_set_line(ray_runtime, tmp_path):
+def test_two_trial_grid_survives_a_killed_worker_and_writes_the_best_set_line(
+    ray_runtime, tmp_path
+):
     args = _args(tmp_path, "lr: {grid: [0.0003, 0.003]}\n")
+    args.kill_once = str(tmp_path / "killed")  # one trial's worker dies after its 1st report
     assert args.func(args) == 0
+    assert (tmp_path / "killed").is_file()
     payload = json.loads((tmp_path / "out" / "best.json").read_text())
     trials = payload["trials"]
     assert sorted(t["config"]["lr"] for t in trials) == [0.0003, 0.003]
     assert all(t["error"] is None and t["env_steps"] == 128 for t in trials)
+    assert all(0.0 <= t["metric"] < float("inf") for t in trials)  # a logged value loss
     best = min(trials, key=lambda t: t["metric"])
     assert payload["best"]["config"] == best["config"]
     set_line, command = (tmp_path / "out" / "best.txt").read_text().splitlines()
     assert set_line == f"--set lr={best['config']['lr']!r}"
-    assert command.startswith("uavrl train iot-collection --algo lstm-hppo --set rollout_steps=16")
+    assert command == (
+        "uavrl train iot-collection --algo lstm-hppo --set rollout_steps=8 --set log_every=16 "
+        + set_line
+    )
     assert ray_runtime.is_initialized()
 
 

@@ -144,12 +144,29 @@ def _base_config(setup: dict[str, Any]) -> Any:
     return dataclasses.replace(config, **overrides)
 
 
-def _last(rows: list[dict[str, float]], metric: str) -> float:
+def _last(rows: list[dict[str, Any]], metric: str) -> float:
+    """The last finite value of column ``metric`` in ``rows`` (NaN if none)."""
     for row in reversed(rows):
-        value = row.get(metric)
-        if value is not None and math.isfinite(float(value)):
-            return float(value)
+        try:
+            value = float(row.get(metric) or "nan")
+        except ValueError:
+            continue
+        if math.isfinite(value):
+            return value
     return math.nan
+
+
+def _last_logged(run_dir: Path, rows: list[dict[str, Any]], metric: str) -> float:
+    """The last finite ``metric`` of the whole run: this chunk's rows, else the run's
+    ``progress.csv`` (which holds the earlier chunks' rows too: a resumed chunk may log rows
+    before its first update)."""
+    import csv
+
+    value = _last(rows, metric)
+    if math.isnan(value) and (run_dir / "progress.csv").is_file():
+        with open(run_dir / "progress.csv", newline="", encoding="utf-8") as handle:
+            value = _last(list(csv.DictReader(handle)), metric)
+    return value
 
 
 def trainable(params: dict[str, Any], setup: dict[str, Any]) -> None:
@@ -193,7 +210,7 @@ def trainable(params: dict[str, Any], setup: dict[str, Any]) -> None:
         )
         done = result.env_steps
         resume = result.checkpoint
-        value = _last(result.rows, metric)
+        value = _last_logged(run_dir, result.rows, metric)
         if math.isnan(value):
             value = -math.inf if setup["mode"] == "max" else math.inf
         tune.report(
@@ -202,6 +219,21 @@ def trainable(params: dict[str, Any], setup: dict[str, Any]) -> None:
         )
         if done >= setup["steps"] or target_steps >= setup["steps"]:
             break
+        _kill_once(setup.get("kill_once"))
+
+
+def _kill_once(marker: str | None) -> None:
+    """Tests: the first trial to get here creates ``marker`` and its worker process dies as if
+    killed (SIGKILL), after its first report; Tune retries it from that report's checkpoint."""
+    if marker is None:
+        return
+    import signal
+
+    try:
+        os.close(os.open(marker, os.O_CREAT | os.O_EXCL | os.O_WRONLY))
+    except FileExistsError:
+        return
+    os.kill(os.getpid(), signal.SIGKILL)
 
 
 def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
@@ -243,7 +275,8 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f"uavrl sweep runs on Ray Tune: {INSTALL_RAY}") from None
     setup = {**probe, "steps": steps, "reports": args.reports, "metric": args.metric,
              "mode": args.mode, "num_envs": args.num_envs or 16, "device": args.device,
-             "cpus_per_trial": resources.cpus_per_trial}  # fmt: skip
+             "cpus_per_trial": resources.cpus_per_trial,
+             "kill_once": getattr(args, "kill_once", None)}  # fmt: skip
     owns = False
     if not ray.is_initialized():
         if args.address is None:
