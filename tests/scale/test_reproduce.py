@@ -155,6 +155,7 @@ def _parse(argv: list[str]) -> argparse.Namespace:
         ([LINE, "--address", "auto"], "--address joins a Ray cluster; use it with --backend ray"),
         ([LINE, "--cpus", "1", "--cpus-per-trial", "2"], "no trial could ever be scheduled"),
         ([LINE, "--device", "nope"], "--device"),
+        ([LINE, "--backend", "ray", "--address", "127.0.0.1:1"], "no Ray head reachable"),
     ],
 )
 def test_bad_input_is_a_clear_value_error(argv, message, tmp_path):
@@ -163,6 +164,19 @@ def test_bad_input_is_a_clear_value_error(argv, message, tmp_path):
         args.func(args)
     assert message in str(info.value)
     assert not (tmp_path / "trials").exists()  # refused before any trial
+
+
+def test_help_texts_format(capsys):
+    from uavrl.scale.sweep import add_sweep_parser
+
+    parser = argparse.ArgumentParser(prog="uavrl")
+    sub = parser.add_subparsers(dest="command", required=True)
+    rep.add_reproduce_parser(sub)
+    add_sweep_parser(sub)
+    for argv in (["--help"], ["reproduce", "--help"], ["sweep", "--help"]):
+        with pytest.raises(SystemExit):
+            parser.parse_args(argv)
+    assert "95 % CI" in capsys.readouterr().out
 
 
 def test_unreachable_address_is_refused_quickly():

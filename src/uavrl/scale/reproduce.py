@@ -672,7 +672,7 @@ def add_reproduce_parser(subparsers) -> argparse.ArgumentParser:
     """``uavrl reproduce LINE|all ...`` under ``subparsers`` (``func=cmd_reproduce``)."""
     p = subparsers.add_parser(
         "reproduce",
-        help="a line's recipe over K seeds with its protocol: mean and 95 % CI per number",
+        help="a line's recipe over K seeds with its protocol: mean and 95 %% CI per number",
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("line", help="urban-pursuit, attitude-tracking, iot-collection or all")
