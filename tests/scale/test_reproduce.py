@@ -219,3 +219,12 @@ def test_shifted_evaluation_seeds_restores_the_protocol():
 def test_flatten_numbers_keeps_numbers_only():
     flat = rep.flatten_numbers({"a": {"b": 1, "c": [1, 2], "d": True, "e": None}, "f": 2.5})
     assert flat.keys() == {"a/b", "a/e", "f"} and math.isnan(flat["a/e"])
+
+
+def test_all_with_eval_only_skips_lines_without_a_shipped_policy():
+    lines, notes = rep.resolve_lines("all", eval_only=True)
+    assert lines == ["urban-pursuit", "iot-collection"]
+    assert notes == ["attitude-tracking: skipped (--eval-only and no shipped policy)"]
+    assert rep.resolve_lines("all", eval_only=False)[0] == [
+        "urban-pursuit", "attitude-tracking", "iot-collection"
+    ]  # fmt: skip

@@ -75,3 +75,18 @@ def test_unknown_algo_and_missing_file(tmp_path):
     args.space = str(tmp_path / "missing.yaml")
     with pytest.raises(ValueError, match="no such file"):
         args.func(args)
+
+
+def test_sweep_without_ray_says_how_to_install(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
+    args = _args(tmp_path, "lr: {grid: [0.001]}\n")
+    with pytest.raises(ValueError, match=r'pip install "uavrl\[ray\]"'):
+        args.func(args)
+
+
+def test_resume_without_a_sweep_is_refused_before_ray(tmp_path):
+    args = _args(tmp_path, "lr: {grid: [0.001]}\n", "--resume")
+    with pytest.raises(ValueError, match="--resume: no sweep to restore in"):
+        args.func(args)

@@ -277,6 +277,9 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
              "mode": args.mode, "num_envs": args.num_envs or 16, "device": args.device,
              "cpus_per_trial": resources.cpus_per_trial,
              "kill_once": getattr(args, "kill_once", None)}  # fmt: skip
+    path = out / "tune"
+    if args.resume and not tune.Tuner.can_restore(str(path)):
+        raise ValueError(f"--resume: no sweep to restore in {path}")
     owns = False
     if not ray.is_initialized():
         if args.address is None:
@@ -294,10 +297,7 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
             )
         per_trial = {"cpu": resources.cpus_per_trial, "gpu": resources.gpus_per_trial}
         fn = tune.with_resources(tune.with_parameters(trainable, setup=setup), per_trial)
-        path = out / "tune"
         if args.resume:
-            if not tune.Tuner.can_restore(str(path)):
-                raise ValueError(f"--resume: no sweep to restore in {path}")
             tuner = tune.Tuner.restore(str(path), fn, resume_errored=True)
         else:
             scheduler = (
