@@ -114,6 +114,7 @@ def test_a_failing_trial_is_reported_and_does_not_stop_the_others(ray_runs, ray_
     assert "RuntimeError: boom" in error["traceback"]
     assert "`broken-trial`: RuntimeError: boom" in second["report_text"]
     assert ray_runtime.is_initialized()  # a runtime the backend did not start is left running
+    assert ray_runtime.get_runtime_context().gcs_address.startswith("127.0.0.1:")  # loopback
 
 
 def test_eval_only_replicate_zero_is_uavrl_eval(ray_runtime, tmp_path):

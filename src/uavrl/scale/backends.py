@@ -9,7 +9,8 @@ others.
 * :class:`LocalBackend`: ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` start
   method (a fresh interpreter per worker: no forked torch threads), ``cpus // cpus_per_trial``
   workers.
-* :class:`RayBackend`: ``ray.init()`` with ``num_cpus=cpus`` on this machine (loopback only),
+* :class:`RayBackend`: ``ray.init()`` with ``num_cpus=cpus`` on this machine (loopback only:
+  :func:`import_ray`),
   or ``address="auto"|"HOST:PORT"`` to join a running cluster; each trial is a Ray task
   declaring ``num_cpus=cpus_per_trial`` and, where CUDA is present, ``num_gpus=gpus_per_trial``
   (fractional: several trials share a GPU). Ray is an optional extra: ``pip install
@@ -24,6 +25,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import socket
+import sys
 import traceback
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -31,6 +33,9 @@ from dataclasses import dataclass
 
 INSTALL_RAY = 'Ray is not installed; install it with: pip install "uavrl[ray]"'
 BACKENDS = ("local", "ray")
+LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+"""Set to ``0`` before Ray is first imported, Ray binds a runtime it starts to 127.0.0.1 (it
+otherwise resolves even ``_node_ip_address="127.0.0.1"`` to the machine's external address)."""
 ADDRESS_TIMEOUT_S = 3.0
 """How long ``--address HOST:PORT`` may take to accept a TCP connection before it is called
 unreachable."""
@@ -67,6 +72,19 @@ class Resources:
     def parallel(self) -> int:
         """Trials running at once on the CPUs given."""
         return max(1, self.cpus // self.cpus_per_trial)
+
+
+def import_ray(local: bool):
+    """``import ray``; ``local``: a runtime started here listens on loopback only (unless the
+    user set :data:`LOOPBACK_ENV` or Ray was imported already). ``ValueError`` with the
+    install line if Ray is missing."""
+    if local and "ray" not in sys.modules:
+        os.environ.setdefault(LOOPBACK_ENV, "0")
+    try:
+        import ray
+    except ImportError:
+        raise ValueError(INSTALL_RAY) from None
+    return ray
 
 
 def default_gpus_per_trial(parallel: int) -> float:
@@ -183,9 +201,9 @@ class RayBackend:
     def __init__(self, resources: Resources, address: str | None = None):
         self.resources = resources.validate()
         try:
-            import ray
-        except ImportError:
-            raise ValueError(f"--backend ray: {INSTALL_RAY}") from None
+            ray = import_ray(local=address is None)
+        except ValueError as exc:
+            raise ValueError(f"--backend ray: {exc}") from None
         self._ray = ray
         self._owns_runtime = False
         if address is not None:
@@ -198,7 +216,6 @@ class RayBackend:
                 include_dashboard=False,
                 log_to_driver=False,
                 configure_logging=False,
-                _node_ip_address="127.0.0.1",
             )
             self._owns_runtime = True
         else:

@@ -34,7 +34,7 @@ import shutil
 from pathlib import Path
 from typing import Any
 
-from uavrl.scale.backends import INSTALL_RAY, Resources, check_address
+from uavrl.scale.backends import INSTALL_RAY, Resources, check_address, import_ray
 
 KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
 
@@ -268,10 +268,10 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
     if args.address is not None:
         check_address(args.address)
     try:
-        import ray
+        ray = import_ray(local=args.address is None)
         from ray import tune
         from ray.tune.schedulers import ASHAScheduler
-    except ImportError:
+    except (ImportError, ValueError):
         raise ValueError(f"uavrl sweep runs on Ray Tune: {INSTALL_RAY}") from None
     setup = {**probe, "steps": steps, "reports": args.reports, "metric": args.metric,
              "mode": args.mode, "num_envs": args.num_envs or 16, "device": args.device,
@@ -284,7 +284,7 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
     if not ray.is_initialized():
         if args.address is None:
             ray.init(num_cpus=cpus, include_dashboard=False, log_to_driver=False,
-                     configure_logging=False, _node_ip_address="127.0.0.1")  # fmt: skip
+                     configure_logging=False)  # fmt: skip
         else:
             ray.init(address=args.address, log_to_driver=False, configure_logging=False)
         owns = True
