@@ -1002,6 +1002,12 @@ def build_parser() -> argparse.ArgumentParser:
     from uavrl.export import add_export_parser  # onnx is imported only when export runs
 
     add_export_parser(sub)
+
+    from uavrl.scale.reproduce import add_reproduce_parser  # ray is imported only on use
+    from uavrl.scale.sweep import add_sweep_parser
+
+    add_reproduce_parser(sub)
+    add_sweep_parser(sub)
     return parser
 
 

@@ -51,8 +51,8 @@ def test_two_trial_grid_survives_a_killed_worker_and_writes_the_best_set_line(
     ("space", "message"),
     [
         ("nope: {grid: [1]}\n", "HPPOConfig has no field 'nope'"),
-        ("lr: {grid: [fast]}\n", "bad value 'fast' for HPPOConfig.lr"),
-        ("rollout_steps: {grid: [2.7]}\n", "bad value '2.7' for HPPOConfig.rollout_steps"),
+        ("lr: {grid: [fast]}\n", "bad value 'fast' for lr (HPPOConfig)"),
+        ("rollout_steps: {grid: [2.7]}\n", "bad value '2.7' for rollout_steps (HPPOConfig)"),
         ("lr: {uniform: [0.1]}\n", "uniform needs [low, high] with low < high"),
         ("lr: {normal: [0.1, 1]}\n", "unknown kind 'normal'"),
         ("rollout_steps: {uniform: [8, 16]}\n", "uniform needs a float field"),

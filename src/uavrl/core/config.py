@@ -261,7 +261,7 @@ def parse_field_value(cls: type, name: str, raw: str) -> Any:
             return _parse_as(arm, raw.strip())
         except ValueError as exc:
             errors.append(str(exc))
-    raise ValueError(f"bad value {raw!r} for {cls.__name__}.{name}: {'; '.join(errors)}")
+    raise ValueError(f"bad value {raw!r} for {name} ({cls.__name__}): {'; '.join(errors)}")
 
 
 def _parse_as(hint: Any, raw: str) -> Any:

@@ -130,9 +130,9 @@ class UrbanPursuitConfig:
     """Episode fails when the drone is farther than this from the target (m)."""
     drone_radius: float = 0.4
     """Collision radius of the drone (m)."""
-    max_horizontal_speed: float = 8.0
+    max_horizontal_speed: Annotated[float, Range(0.1, 100.0)] = 8.0
     """Velocity mode: action 1 commands this horizontal speed per axis (m/s)."""
-    max_vertical_speed: float = 3.0
+    max_vertical_speed: Annotated[float, Range(0.1, 50.0)] = 3.0
     """Velocity mode: action 1 commands this climb/descent speed (m/s)."""
     max_body_rate: float = 3.0
     """Raw mode: action 1 commands this body rate (rad/s)."""
@@ -255,8 +255,15 @@ class UrbanPursuitEnv(BatchedEnv):
         # target, drag caps the speed far below 10 max_horizontal_speed, and body rates stay
         # well within 50 obs_rate_scale while the controller is in the loop.
         rel_bound = (cfg.max_distance + 10.0) / cfg.obs_distance_scale
+        # 80 m/s at the least: in raw mode the speed does not follow max_horizontal_speed
+        vel_bound = max(10.0, 80.0 / cfg.max_horizontal_speed)
         obs_high = np.concatenate(
-            [np.full(3, rel_bound), np.full(3, 10.0), np.full(3, 50.0), np.ones(cfg.obs_dim - 9)]
+            [
+                np.full(3, rel_bound),
+                np.full(3, vel_bound),
+                np.full(3, 50.0),
+                np.ones(cfg.obs_dim - 9),
+            ]
         ).astype(np.float32)
         obs_low = -obs_high
         if cfg.sensing:
