@@ -179,3 +179,31 @@ def test_play_from_the_installed_wheel_serves_the_page_and_three_js(installed):
     finally:
         process.terminate()
         process.wait()
+
+
+def test_the_readme_commands_run_from_the_installed_wheel(installed, tmp_path):
+    """The README's other commands, each cut to seconds: train, eval of IoT and landing,
+    score, bench, trim, export (and record, the viewer's file path)."""
+    commands = [
+        ["train", "urban-pursuit", "--algo", "ddpg", "--steps", "256", "--num-envs", "4",
+         "--set", "learning_starts=64", "--set", "batch_size=32", "--out", str(tmp_path / "run")],
+        ["eval", "iot-collection", "--policy", "planner,shipped:lstm-hppo", "--layouts", "A",
+         "--episodes", "1", "--json"],
+        ["eval", "runway-landing", "--policy", "autoland", "--cases", "1", "--episodes", "1",
+         "--eager", "--json"],
+        ["score", "attitude", "--controller", "pid", "--episodes", "2", "--json",
+         "--out", str(tmp_path / "score")],
+        ["bench", "env", "--task", "urban-pursuit", "--num-envs", "64", "--seconds", "1",
+         "--json"],
+        ["trim", "--aircraft", "aerosonde", "--airspeed", "25", "--json"],
+        ["export", "--policy", "shipped:ddpg-sensing", "--out", str(tmp_path / "a.onnx")],
+        ["record", "urban-pursuit", "--policy", "baseline", "--episodes", "1",
+         "--out", str(tmp_path / "a.uavrl.gz")],
+    ]  # fmt: skip
+    for command in commands:
+        result = _run(installed, *command)
+        assert result.returncode == 0, (command, result.stderr[-2000:])
+        if "--json" in command:
+            json.loads(result.stdout)
+    assert (tmp_path / "run" / "checkpoint" / "config.json").is_file()
+    assert (tmp_path / "a.onnx").stat().st_size > 10_000
