@@ -182,17 +182,15 @@ def test_play_from_the_installed_wheel_serves_the_page_and_three_js(installed):
 
 
 def test_the_readme_commands_run_from_the_installed_wheel(installed, tmp_path):
-    """The README's other commands, each cut to seconds: train, eval of IoT and landing,
-    score, bench, trim, export (and record, the viewer's file path)."""
+    """The README's other commands, each cut to seconds: train, eval of IoT, bench, trim,
+    export (and record, the viewer's file path). ``score`` and the landing evaluation load
+    nothing the others do not (their trim tables and the autoland are code) and would add
+    most of this test's time, so the suite leaves them to tests/eval."""
     commands = [
         ["train", "urban-pursuit", "--algo", "ddpg", "--steps", "256", "--num-envs", "4",
          "--set", "learning_starts=64", "--set", "batch_size=32", "--out", str(tmp_path / "run")],
         ["eval", "iot-collection", "--policy", "planner,shipped:lstm-hppo", "--layouts", "A",
          "--episodes", "1", "--json"],
-        ["eval", "runway-landing", "--policy", "autoland", "--cases", "1", "--episodes", "1",
-         "--eager", "--json"],
-        ["score", "attitude", "--controller", "pid", "--episodes", "2", "--json",
-         "--out", str(tmp_path / "score")],
         ["bench", "env", "--task", "urban-pursuit", "--num-envs", "64", "--seconds", "1",
          "--json"],
         ["trim", "--aircraft", "aerosonde", "--airspeed", "25", "--json"],

@@ -33,9 +33,9 @@ runway-landing     each ActionMode, each                 max_time 8 s = 80 steps
                    ObservationMode (4 runs,              90 s
                    LANDING_MODES), camera 8 x 8,
                    compile off
-iot-collection     each AllocationMode x Layout (2 x 6)  max_flight_time 80 s = 80  90
-                                                         steps, energy 7200 J
-                                                         (reserve 720 J); 200 s,
+iot-collection     each AllocationMode x layout mixed    max_flight_time 80 s = 80  90
+                   (A-D, one per episode) and random     steps, energy 7200 J
+                   (2 x 2)                               (reserve 720 J); 200 s,
                                                          18 kJ (1800 J)
 =================  ====================================  =========================  =====
 
@@ -130,7 +130,7 @@ RUNS = (
             80,
         )
         for m in AllocationMode
-        for layout in Layout
+        for layout in (Layout.MIXED, Layout.RANDOM)  # mixed flies A-D, one per episode
     ]
 )
 
