@@ -41,6 +41,17 @@ ADDRESS_TIMEOUT_S = 3.0
 unreachable."""
 
 
+def _worker_failure(spec: dict[str, object], what: str, exc: BaseException) -> dict[str, object]:
+    """The result of a trial whose worker died before it could report (its own errors come
+    back as results with their traceback)."""
+    return {
+        "id": spec["id"],
+        "status": "error",
+        "error": f"{what}: {type(exc).__name__}: {exc}",
+        "traceback": "",
+    }
+
+
 @dataclass(frozen=True)
 class Resources:
     """What the whole run may use and what each trial declares."""
@@ -153,12 +164,7 @@ class LocalBackend:
                 try:
                     result = future.result()
                 except Exception as exc:  # noqa: BLE001 - a worker died (killed, out of memory)
-                    result = {
-                        "id": spec["id"],
-                        "status": "error",
-                        "error": f"worker process failed: {type(exc).__name__}: {exc}",
-                        "traceback": "",
-                    }
+                    result = _worker_failure(spec, "worker process failed", exc)
                 results[spec["id"]] = result
                 if on_result is not None:
                     on_result(result)
@@ -266,12 +272,7 @@ class RayBackend:
                 try:
                     result = ray.get(ref)
                 except Exception as exc:  # noqa: BLE001 - the worker died after its retries
-                    result = {
-                        "id": spec["id"],
-                        "status": "error",
-                        "error": f"Ray task failed: {type(exc).__name__}: {exc}",
-                        "traceback": "",
-                    }
+                    result = _worker_failure(spec, "Ray task failed", exc)
                 results[spec["id"]] = result
                 if on_result is not None:
                     on_result(result)
