@@ -7,8 +7,7 @@ import gzip
 import json
 
 import pytest
-from viewer_helpers import guarded
-from websockets.asyncio.client import connect
+from viewer_helpers import connect, guarded
 
 from uavrl.viewer.protocol import MessageError
 from uavrl.viewer.recording import FORMAT, VERSION, Recorder, load_recording, record_episodes

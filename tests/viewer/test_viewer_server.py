@@ -12,8 +12,7 @@ import socket
 import time
 
 import pytest
-from viewer_helpers import HANG_GUARD_S, ServerThread, guarded
-from websockets.asyncio.client import connect
+from viewer_helpers import HANG_GUARD_S, ServerThread, connect, guarded
 from websockets.exceptions import ConnectionClosed, InvalidStatus
 
 from uavrl.viewer.protocol import WS_MAX_SIZE
@@ -241,7 +240,7 @@ def test_a_tick_loop_that_runs_behind_still_serves_messages():
     thread so that a loop that never yields fails this test (hang guard) instead of hanging it."""
 
     class _BehindSession(_SlowSession):
-        rate_hz = 1000.0  # 1 ms period; each tick below takes 2 ms of CPU
+        rate_hz = 1000.0  # 1 ms period; each tick below takes 2 ms
 
         def __init__(self) -> None:
             super().__init__()
@@ -252,9 +251,10 @@ def test_a_tick_loop_that_runs_behind_still_serves_messages():
             return [{"type": "pong", "t": message.get("t")}] if message["type"] == "ping" else []
 
         def tick(self):
-            end = time.perf_counter() + 0.002
-            while time.perf_counter() < end:
-                pass
+            # Blocks the event loop for 2 ms as a torch step does, releasing the GIL as torch
+            # does: a pure-Python busy loop would also starve this test's client thread of the
+            # GIL (one process), which a browser in its own process never is.
+            time.sleep(0.002)
             return super().tick()
 
     session = _BehindSession()

@@ -13,8 +13,7 @@ import math
 import socket
 
 import pytest
-from viewer_helpers import HANG_GUARD_S, guarded
-from websockets.asyncio.client import connect
+from viewer_helpers import HANG_GUARD_S, connect, guarded
 from websockets.exceptions import InvalidStatus
 
 from uavrl.viewer import server as play_server

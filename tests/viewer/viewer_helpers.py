@@ -13,6 +13,8 @@ import concurrent.futures
 import json
 import threading
 
+from websockets.asyncio.client import connect as websockets_connect
+
 from uavrl.viewer.webserver import start_server
 
 HANG_GUARD_S = 300.0
@@ -20,11 +22,28 @@ HANG_GUARD_S = 300.0
 
 
 async def guarded(awaitable, what: str = "the awaited event"):
-    """``await awaitable`` under the hang guard (``AssertionError`` naming ``what`` if hung)."""
+    """``await awaitable`` under the hang guard (``AssertionError`` naming ``what`` if hung).
+
+    Only the guard's own expiry reads as a hang: a ``TimeoutError`` raised inside ``awaitable``
+    (a library's own deadline) propagates as itself, so the failure names what really timed out.
+    """
+    guard = asyncio.timeout(HANG_GUARD_S)
     try:
-        return await asyncio.wait_for(awaitable, HANG_GUARD_S)
+        async with guard:
+            return await awaitable
     except TimeoutError:
-        raise AssertionError(f"hung: {what} did not happen in {HANG_GUARD_S:.0f} s") from None
+        if guard.expired():
+            raise AssertionError(f"hung: {what} did not happen in {HANG_GUARD_S:.0f} s") from None
+        raise
+
+
+def connect(uri: str, **kwargs):
+    """``websockets``' client ``connect`` whose opening handshake is bounded by the hang guard
+    instead of the library's 10 s deadline, and without keepalive pings (a wall-clock deadline
+    too): on a loaded machine a handshake may take seconds; it is an event to wait for."""
+    kwargs.setdefault("open_timeout", HANG_GUARD_S)
+    kwargs.setdefault("ping_interval", None)
+    return websockets_connect(uri, **kwargs)
 
 
 class ServerThread:
