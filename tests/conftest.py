@@ -3,11 +3,18 @@
 Hypothesis runs derandomized by default (profile ``ci``): the same examples on every machine
 and every run, so a green suite stays green and a failure reproduces. ``HYPOTHESIS_PROFILE=
 explore`` draws fresh examples (and more of them) to hunt for new failures.
+
+``compile_*="auto"`` stays eager for the whole suite (``UAVRL_COMPILE=off``, inherited by the
+commands the tests start): with it, every new batch size of ``auto`` at hundreds of envs would
+compile for tens of seconds. Tests of the compiled kernels ask for them with ``"on"``/``True``,
+and ``tests/core/test_fastpath.py`` checks what ``auto`` chooses (it clears the variable).
 """
 
 from __future__ import annotations
 
 import os
+
+os.environ.setdefault("UAVRL_COMPILE", "off")
 
 from hypothesis import HealthCheck, settings
 

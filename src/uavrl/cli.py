@@ -41,6 +41,8 @@ from typing import Any
 # several times slower when another process shares the cores (common on 2-core machines).
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
+from uavrl.core import fastpath  # noqa: E402
+from uavrl.core.fastpath import apply_threads, describe  # noqa: E402
 from uavrl.core.jsonio import json_text  # noqa: E402  (re-exported: uavrl.cli.json_text)
 from uavrl.tasks.registry import TaskSpec, all_tasks, get_task  # noqa: E402
 
@@ -134,6 +136,36 @@ def _task_options(args: argparse.Namespace, task: TaskSpec, command: str) -> dic
     return options
 
 
+def _parse_threads(raw: str) -> int | None:
+    """``--threads auto|N`` -> None (choose) or N."""
+    from uavrl.core.fastpath import parse_threads
+
+    try:
+        return parse_threads(raw)
+    except ValueError as exc:
+        raise UsageError(str(exc)) from None
+
+
+def _compile_kwargs(setting: str, task: TaskSpec) -> dict[str, Any]:
+    """``--compile on|off`` -> every ``compile_*`` field of ``task`` set to it (``auto``: none
+    set, the config's own default); ``--env-set`` of one field still wins."""
+    if setting == "auto":
+        return {}
+    return {field: setting for field in task.compile_kernels}
+
+
+def _will_compile(task: TaskSpec, num_envs: int, device: str, env_kwargs: dict[str, Any]) -> bool:
+    """Whether the env that ``env_kwargs`` build will run any kernel compiled (False when
+    they are invalid: building the env then reports what is wrong)."""
+    from uavrl.core.fastpath import will_compile
+
+    try:
+        config = task.parse_config(env_kwargs)
+        return will_compile(config, dict(task.compile_kernels), num_envs, device)
+    except (ValueError, TypeError, RuntimeError):
+        return False
+
+
 def _make_env(task: TaskSpec, num_envs: int, device: str, env_kwargs: dict[str, Any]):
     """The task's env; a bad option is a ``UsageError`` naming the flag that set it."""
     try:
@@ -153,7 +185,7 @@ def _name_flag(task: TaskSpec, message: str) -> str:
 # ---------------------------------------------------------------------- checks
 MAX_NUM_ENVS = 1 << 20
 """Largest ``--num-envs`` accepted (about a million sub-envs; more is a typo, not a run)."""
-MAX_THREADS = 256
+MAX_THREADS = fastpath.MAX_THREADS
 MAX_BENCH_SECONDS = 24 * 3600.0
 """``bench --seconds`` is in ``(0, MAX_BENCH_SECONDS]``."""
 
@@ -313,7 +345,7 @@ def cmd_train(args: argparse.Namespace) -> int:
         except ValueError as exc:
             raise UsageError(f"--seed: {exc}") from None
     _check_int_range(args.num_envs, "--num-envs", 1, MAX_NUM_ENVS)
-    _check_int_range(args.threads, "--threads", 1, MAX_THREADS)
+    threads = _parse_threads(args.threads)
     _check_device(args.device)
     config = build_algo_config(recipe.algorithm, args.preset or recipe.preset, overrides)
     resume = None
@@ -322,16 +354,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     env_kwargs = {
         **recipe.env_kwargs,
         **_task_options(args, task, "train"),
+        **_compile_kwargs(args.compile, task),
         **_env_overrides(args.env_set, task),
     }
     if resume is not None:
         env_kwargs = _resume_env_kwargs(args, task, recipe, resume)
     if args.out is not None and not args.out.strip():
         raise UsageError("--out is empty; give a folder")
-    import torch
-
-    # Small networks and per-env-step updates: one thread is faster than two on 2 cores.
-    torch.set_num_threads(args.threads)
     env = _make_env(task, args.num_envs, args.device, env_kwargs)
     extra = {}
     if args.demonstrator is not None:
@@ -344,6 +373,9 @@ def cmd_train(args: argparse.Namespace) -> int:
     if resume is not None:
         _carry_history(resume, out)
     _append_command(out, getattr(args, "argv", None))
+    # Small networks and per-env-step updates: one thread is faster than two on 2 cores
+    # (--threads auto); set before the first step, when compiled kernels compile.
+    threads = apply_threads(threads, any(env.compiled.values()), env.num_envs)
     result = ALGORITHMS[recipe.algorithm].train(
         env,
         config,
@@ -356,8 +388,8 @@ def cmd_train(args: argparse.Namespace) -> int:
     )
     print(
         f"trained {args.algo} on {task.name} for {result.env_steps} env steps in "
-        f"{result.wall_time_s:.0f} s ({result.env_steps_per_s:.0f} steps/s); "
-        f"checkpoint: {result.checkpoint}"
+        f"{result.wall_time_s:.0f} s ({result.env_steps_per_s:.0f} steps/s; "
+        f"{describe(env.compiled, threads)}); checkpoint: {result.checkpoint}"
     )
     return 0
 
@@ -618,12 +650,18 @@ def cmd_bench(args: argparse.Namespace) -> int:
             f"--seconds must be a finite number in (0, {MAX_BENCH_SECONDS:g}], got {args.seconds}"
         )
     _check_device(args.device)
-    overrides = _env_overrides(args.env_set, task)
+    threads = _parse_threads(args.threads)
+    overrides = {**_compile_kwargs(args.compile, task), **_env_overrides(args.env_set, task)}
     if args.out is not None:
         _check_writable_file(args.out, "--out")
-    result = measure_env_throughput(
-        task.name, args.num_envs, args.seconds, args.device, **overrides
-    )
+    compiled = _will_compile(task, args.num_envs, args.device, overrides)
+    threads = apply_threads(threads, compiled, args.num_envs)
+    try:
+        result = measure_env_throughput(
+            task.name, args.num_envs, args.seconds, args.device, **overrides
+        )
+    except ValueError as exc:
+        raise UsageError(_name_flag(task, str(exc))) from None
     if args.out is not None:
         Path(args.out).write_text(json_text(result.as_dict()) + "\n", encoding="utf-8")
     if args.json:
@@ -631,8 +669,14 @@ def cmd_bench(args: argparse.Namespace) -> int:
     else:
         print(
             f"{result.task}: {result.num_envs} envs, {result.steps_per_second:,.0f} agent "
-            f"steps/s on {result.device}, peak RSS {result.peak_rss_mb:.0f} MiB"
+            f"steps/s on {result.device} ({describe(result.compiled, result.threads)}), "
+            f"peak RSS {result.peak_rss_mb:.0f} MiB"
         )
+        if any(result.compiled.values()):
+            print(
+                f"first 10 steps: {result.warmup_s:.1f} s (compiling; inductor caches the "
+                "kernels on disk, so later runs on this machine start faster)"
+            )
     return 0
 
 
@@ -821,6 +865,22 @@ def _add_task_parsers(
         parser.set_defaults(func=func)
 
 
+def _add_fast_path_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument(
+        "--threads",
+        default="auto",
+        help="torch CPU threads: auto (the fastest for the path and batch: 1 for compiled "
+        "kernels on up to 2 cores and for small batches, else all cores) or N",
+    )
+    parser.add_argument(
+        "--compile",
+        default="auto",
+        choices=("auto", "on", "off"),
+        help="torch.compile the task's kernels: auto (where it pays: large batches on a CPU "
+        "with a C++ compiler), on, off; sets every compile_* field of the task",
+    )
+
+
 def build_parser() -> argparse.ArgumentParser:
     from uavrl import __version__
 
@@ -883,7 +943,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     common.add_argument("--help-config", action="store_true", help="list config fields and exit")
     common.add_argument("--device", default="cpu")
-    common.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    _add_fast_path_arguments(common)
     common.add_argument("--no-progress", action="store_true")
     train = sub.add_parser("train", help="train an agent on a task")
     _add_task_parsers(
@@ -928,6 +988,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     bench.add_argument("--out", default=None, help="also write the JSON result to this file")
     bench.add_argument("--device", default="cpu")
+    _add_fast_path_arguments(bench)
     bench.add_argument(
         "--env-set",
         action="append",

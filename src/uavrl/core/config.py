@@ -286,6 +286,11 @@ def _parse_as(hint: Any, raw: str) -> Any:
         return raw
     if hint is Path:
         return Path(raw)
+    if typing.get_origin(hint) is typing.Literal:
+        for allowed in typing.get_args(hint):
+            if str(allowed) == raw:
+                return allowed
+        raise ValueError(f"expected one of {', '.join(repr(a) for a in typing.get_args(hint))}")
     enum_cls = _enum_of(hint)
     if enum_cls is not None:
         try:

@@ -137,6 +137,9 @@ class BatchedEnv(gym.vector.VectorEnv):
             )
         self.num_envs = num_envs
         self.device = resolve_device(device)
+        self.compiled: dict[str, bool] = {}
+        """``{compile_* field: compiled?}`` (``uavrl.core.fastpath``); empty for a task that
+        compiles nothing."""
         self.max_episode_steps = max_episode_steps
         self.single_observation_space = single_observation_space
         self.single_action_space = single_action_space

@@ -117,6 +117,7 @@ import torch
 
 from uavrl.core.config import apply_overrides, check_substeps
 from uavrl.core.env import BatchedEnv, StepOutcome
+from uavrl.core.fastpath import Compile, resolve_compiled
 from uavrl.physics.fixed_wing import (
     FixedWingParams,
     FixedWingState,
@@ -133,6 +134,8 @@ from uavrl.physics.wind import DrydenState, TurbulenceLevel, dryden_reset, dryde
 from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
 
 ENV_ID = "uavrl/AttitudeTracking-v0"
+COMPILE_KERNELS = {"compile_physics": "fixed_wing_physics"}
+"""Each ``compile_*`` config field -> the kernel it compiles (see ``uavrl.core.fastpath``)."""
 OBS_DIM = 16
 OBS_CLIP = 10.0
 DEG = math.pi / 180.0
@@ -290,11 +293,12 @@ class AttitudeTrackingConfig:
     """The airspeed error is divided by this in the observation (m/s)."""
     altitude_scale: float = 50.0
     """The altitude deviation is divided by this in the observation (m)."""
-    compile_physics: bool = False
+    compile_physics: bool | Compile = "auto"
     """Integrate the aircraft with torch.compile (``compiled_rk4_step``) where one airframe
     flies the whole batch (a change preset that varies the airframe per row stays eager):
-    several times faster at thousands of envs. The first step compiles for 5-30 s. Results
-    equal eager's to float rounding."""
+    several times faster at thousands of envs: ``"auto"`` (by batch size on a CPU with a C++
+    compiler, :mod:`uavrl.core.fastpath`), ``"on"``, ``"off"`` (true/false: on/off). The first
+    step compiles for 5-30 s. Results equal eager's to float rounding."""
 
     def validate(self) -> AttitudeTrackingConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
@@ -427,6 +431,8 @@ class AttitudeTrackingEnv(BatchedEnv):
             device=device,
         )
         dev, n = self.device, num_envs
+        self.compiled = resolve_compiled(cfg, COMPILE_KERNELS, num_envs, dev)
+        """``{compile_* field: compiled?}``: what ``"auto"`` chose for this batch (or as set)."""
         nominal = load_fixed_wing_params(cfg.aircraft)
         self.params = nominal
         #: Airframes of the three parameter groups: nominal, aero_error, mass_cg.
@@ -648,7 +654,7 @@ class AttitudeTrackingEnv(BatchedEnv):
                 st, cmd, wind = self.fw, command, self.wind
                 # Only the full batch is compiled: its shape never changes (a subset of rows
                 # would compile again for every new size).
-                if self.config.compile_physics:
+                if self.compiled["compile_physics"]:
                     step = compiled_rk4_step()
             else:
                 st, cmd, wind = self.fw.index(idx), command[idx], self.wind[idx]
@@ -787,6 +793,7 @@ TASK = register(
         name="attitude-tracking",
         env_id=ENV_ID,
         env_class=AttitudeTrackingEnv,
+        compile_kernels=COMPILE_KERNELS,
         parse_config=parse_config,
         summary="a 6-DOF fixed-wing tracks pitch and yaw steps inside a safety envelope",
         line=2,

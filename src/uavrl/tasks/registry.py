@@ -127,6 +127,10 @@ class TaskSpec:
     protocol_kwargs: tuple[str, ...] = ()
     """Env kwargs that protocols and the viewer choose themselves (the density of a density
     sweep): dropped from a checkpoint's recorded env kwargs when it is loaded for them."""
+    compile_kernels: Mapping[str, str] = field(default_factory=dict)
+    """Config field -> kernel of :data:`uavrl.core.fastpath.KERNELS` that the field compiles
+    (e.g. ``{"compile_physics": "quadrotor_physics"}``): how the commands know, before the env
+    exists, whether ``"auto"`` will compile (for the thread count they set)."""
     adapt_checkpoint: str | None = None
     """``"module:callable"``; ``callable(policy, env_kwargs) -> (policy, env_kwargs)`` turns a
     loaded checkpoint into the policy the task's protocols fly (e.g. adds the greedy channel

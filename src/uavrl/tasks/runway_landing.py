@@ -119,6 +119,7 @@ import torch
 
 from uavrl.core.config import Range, apply_overrides, check_substeps, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
+from uavrl.core.fastpath import Compile, resolve_compiled
 from uavrl.physics.fixed_wing import (
     FixedWingState,
     air_data,
@@ -133,6 +134,8 @@ from uavrl.sensors.camera import CameraConfig, FrameStack, RunwayWorld, compiled
 from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
 
 ENV_ID = "uavrl/RunwayLanding-v0"
+COMPILE_KERNELS = {"compile_physics": "fixed_wing_physics", "compile_camera": "camera"}
+"""Each ``compile_*`` config field -> the kernel it compiles (see ``uavrl.core.fastpath``)."""
 STATE_DIM = 20
 OBS_CLIP = 10.0
 DEG = math.pi / 180.0
@@ -331,11 +334,12 @@ class RunwayLandingConfig:
     """Gaussian sensor noise std, grey levels."""
     frame_stack: Annotated[int, Range(1, 16)] = 3
     """Frames in an image observation."""
-    compile_physics: bool = False
-    """torch.compile the RK4 step of the full batch (faster at large batches on a CPU)."""
-    compile_camera: bool = False
+    compile_physics: bool | Compile = "auto"
+    """torch.compile the RK4 step of the full batch (faster at large batches on a CPU):
+    ``"auto"`` (by batch size, :mod:`uavrl.core.fastpath`), ``"on"``, ``"off"``."""
+    compile_camera: bool | Compile = "auto"
     """torch.compile the camera's per-pixel shader for the full batch's frames (several times
-    faster at thousands of envs; the first step compiles)."""
+    faster at thousands of envs; the first step compiles): ``"auto"``, ``"on"``, ``"off"``."""
 
     def validate(self) -> RunwayLandingConfig:
         positive = (
@@ -517,6 +521,8 @@ class RunwayLandingEnv(BatchedEnv):
             device=device,
         )
         dev, n = self.device, num_envs
+        self.compiled = resolve_compiled(cfg, COMPILE_KERNELS, num_envs, dev)
+        """``{compile_* field: compiled?}``: what ``"auto"`` chose for this batch (or as set)."""
         self.params = load_fixed_wing_params(cfg.aircraft)
         self.substeps = round(cfg.physics_hz / cfg.agent_hz)
         self.physics_dt = 1.0 / cfg.physics_hz
@@ -555,7 +561,7 @@ class RunwayLandingEnv(BatchedEnv):
             if self.renders
             else None
         )
-        self._render_all = compiled_render() if cfg.compile_camera else render
+        self._render_all = compiled_render() if self.compiled["compile_camera"] else render
         self._state = torch.zeros(n, STATE_DIM, device=dev)
         self._prev_state = self._state
 
@@ -702,7 +708,7 @@ class RunwayLandingEnv(BatchedEnv):
         self._prev_state = self._state
         command = self.action_to_command(action)
         self._update_wind()
-        step = compiled_rk4_step() if self.config.compile_physics else rk4_step
+        step = compiled_rk4_step() if self.compiled["compile_physics"] else rk4_step
         st = self.fw
         for _ in range(self.substeps):
             st = step(st, command, self.params, self.physics_dt, self.wind)
@@ -890,6 +896,7 @@ TASK = register(
         name="runway-landing",
         env_id=ENV_ID,
         env_class=RunwayLandingEnv,
+        compile_kernels=COMPILE_KERNELS,
         parse_config=parse_config,
         summary="a fixed-wing lands on a runway centreline from its camera images",
         line=3,

@@ -65,6 +65,7 @@ import torch
 
 from uavrl.core.config import Range, apply_overrides, check_substeps, coerce_enum
 from uavrl.core.env import BatchedEnv, StepOutcome
+from uavrl.core.fastpath import Compile, resolve_compiled
 from uavrl.physics.quadrotor import (
     ControllerGains,
     ControllerState,
@@ -85,6 +86,8 @@ from uavrl.tasks.city import CityLayout, place_buildings
 from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
 
 ENV_ID = "uavrl/UrbanPursuit-v0"
+COMPILE_KERNELS = {"compile_physics": "quadrotor_physics", "compile_sensors": "raycast"}
+"""Each ``compile_*`` config field -> the kernel it compiles (see ``uavrl.core.fastpath``)."""
 MAX_CORRIDOR_BUILDINGS = 10
 
 
@@ -163,13 +166,17 @@ class UrbanPursuitConfig:
     """Body rates are divided by this in the observation (rad/s)."""
     layout: CityLayout = field(default_factory=CityLayout)
     """Building geometry and placement."""
-    compile_physics: bool = False
-    """Run the quadrotor and its controller with torch.compile (faster at every batch size:
-    about 8x the physics at one env and at 4096). The first step, and the first after a
-    change of batch size, compiles for about 40 s. Results equal eager's to float rounding."""
-    compile_sensors: bool = False
-    """Cast the rays of full-batch steps with torch.compile (faster at thousands of envs; the
-    first step compiles for 5-20 s). Results are bit-identical."""
+    compile_physics: bool | Compile = "auto"
+    """Run the quadrotor and its controller with torch.compile: ``"auto"`` (compiled from
+    :data:`~uavrl.core.fastpath.KERNELS`' batch size on a CPU with a C++ compiler, where the
+    compile pays back; eager below it), ``"on"``, ``"off"`` (true/false: on/off). Compiled is
+    about 8x the physics at one env and at 4096; the first step, and the first after a change
+    of batch size, compiles (about 40 s on a cold inductor cache). Results equal eager's to
+    float rounding."""
+    compile_sensors: bool | Compile = "auto"
+    """Cast the rays of full-batch steps with torch.compile (``"auto"``/``"on"``/``"off"`` as
+    ``compile_physics``; faster at thousands of envs; the first step compiles for 5-20 s).
+    Results are bit-identical."""
 
     def validate(self) -> UrbanPursuitConfig:
         """Raise ``ValueError`` naming the first invalid field; return self."""
@@ -277,6 +284,8 @@ class UrbanPursuitEnv(BatchedEnv):
             device=device,
         )
         dev = self.device
+        self.compiled = resolve_compiled(cfg, COMPILE_KERNELS, num_envs, dev)
+        """``{compile_* field: compiled?}``: what ``"auto"`` chose for this batch (or as set)."""
         self.params = load_quadrotor_params(cfg.vehicle).to(dev)
         self.gains = ControllerGains().to(dev)
         self.substeps = round(cfg.physics_hz / cfg.agent_hz)
@@ -387,7 +396,7 @@ class UrbanPursuitEnv(BatchedEnv):
 
     def _advance(self, action: torch.Tensor) -> None:
         previous = self.quad.position
-        step = compiled_simulate() if self.config.compile_physics else simulate
+        step = compiled_simulate() if self.compiled["compile_physics"] else simulate
         self.quad, self.ctrl = step(
             self.quad,
             self.ctrl,
@@ -407,7 +416,8 @@ class UrbanPursuitEnv(BatchedEnv):
         idx = slice(None) if rows is None else rows
         # The compiled cast serves only the full batch: its shape never changes (a subset of
         # rows after a reset would compile again for every new size).
-        cast = compiled_raycast_hv() if rows is None and self.config.compile_sensors else raycast_hv
+        compiled = rows is None and self.compiled["compile_sensors"]
+        cast = compiled_raycast_hv() if compiled else raycast_hv
         result = cast(
             self.quad.position[idx],
             self.rays,
@@ -518,6 +528,7 @@ TASK = register(
         name="urban-pursuit",
         env_id=ENV_ID,
         env_class=UrbanPursuitEnv,
+        compile_kernels=COMPILE_KERNELS,
         parse_config=parse_config,
         summary="a quadrotor chases a ground vehicle through a city, sensing buildings by rays",
         line=1,
