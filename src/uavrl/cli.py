@@ -621,8 +621,12 @@ def cmd_eval(args: argparse.Namespace) -> int:
     specs = _policy_specs(args.policy)
     _check_policy_locations(task, specs, "--policy")
     _check_device(args.device)
+    threads = _parse_threads(args.threads)
     if args.out is not None:
         _check_writable_dir(args.out, "--out")
+    # Evaluation batches are episodes x cases, a few hundred envs at most, which the
+    # protocols step eager unless they choose otherwise: the small-batch thread count.
+    apply_threads(threads, compiled=False, num_envs=1)
     results = run_evaluation(protocol, task.name, specs, config, args.device, not args.json)
     if args.out:
         report = protocol.write_report(results, config, Path(args.out))
@@ -966,6 +970,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--json", action="store_true", help="one JSON object on stdout (NaN/inf as null)"
     )
     common.add_argument("--device", default="cpu")
+    common.add_argument(
+        "--threads",
+        default="auto",
+        help="torch CPU threads: auto (1 on up to 2 cores and for evaluation-sized batches) or N",
+    )
 
     ev = sub.add_parser("eval", help="run a task's evaluation protocol")
     _add_task_parsers(

@@ -196,3 +196,19 @@ def test_bench_and_train_say_which_path_they_run(capsys, tmp_path):
     train = ["train", "attitude-tracking", "--algo", "ppo", "--steps", "8", "--num-envs", "2"]
     assert main([*train, "--no-progress", "--out", str(tmp_path / "run")]) == 0
     assert "steps/s; eager, 1 torch thread); checkpoint" in capsys.readouterr().out
+
+
+def test_eval_sets_the_thread_count_it_is_given_and_refuses_a_bad_one(capsys):
+    from uavrl.cli import main
+
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        args = ["eval", "iot-collection", "--policy", "planner", "--layouts", "A"]
+        assert main([*args, "--episodes", "1", "--json", "--threads", "1"]) == 0
+        assert torch.get_num_threads() == 1
+        with pytest.raises(SystemExit) as exc:
+            main([*args, "--threads", "many"])
+        assert exc.value.code == 2 and "--threads must be 'auto'" in capsys.readouterr().err
+    finally:
+        torch.set_num_threads(before)

@@ -94,6 +94,42 @@ def test_compiled_physics_flies_the_same_trajectory():
         )
 
 
+def _separate_terms(env):
+    """The step's flight terms from the env's public helpers, one at a time."""
+    from uavrl.physics.fixed_wing import air_data
+
+    roll, pitch, yaw = env.attitude()
+    va, alpha, beta = air_data(env.fw, env.wind)
+    return roll, pitch, yaw, va, alpha, beta, env.load_factor()
+
+
+def test_the_fused_flight_terms_are_the_separate_ones_bit_for_bit():
+    """``flight_terms`` (what a step reads once) equals attitude(), air_data() and
+    load_factor() computed separately, exactly, in turbulence and off trim."""
+    env = AttitudeTrackingEnv(16, change="wind_moderate")
+    env.reset(seed=2)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        env.step((env.trim_action + 0.3 * torch.randn(16, 4, generator=gen)).clamp(-1, 1))
+    fused = env._flight_terms()
+    for a, b in zip(fused, _separate_terms(env), strict=True):
+        assert torch.equal(a, b)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+@pytest.mark.slow
+def test_compiled_flight_terms_match_eager_to_rounding():
+    """compile_physics also fuses the step's flight terms (one loop over the batch): equal to
+    the separate eager terms to float32 rounding."""
+    env = AttitudeTrackingEnv(16, change="wind_moderate", compile_physics="on")
+    env.reset(seed=2)
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(20):
+        env.step((env.trim_action + 0.3 * torch.randn(16, 4, generator=gen)).clamp(-1, 1))
+    for a, b in zip(env._flight_terms(), _separate_terms(env), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+
+
 def test_trimmed_start_holds_attitude_with_the_trim_action():
     env = AttitudeTrackingEnv(8, aircraft="uav30")
     env.reset(seed=3)

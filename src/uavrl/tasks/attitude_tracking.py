@@ -106,7 +106,9 @@ Episode metrics (``info["episode"]`` where ``info["_episode"]``): ``mean_abs_pit
 from __future__ import annotations
 
 import enum
+import functools
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -401,6 +403,38 @@ def stall_speed(params: FixedWingParams) -> float:
     return math.sqrt(2.0 * params.mass * params.gravity / (params.rho * params.wing_area * c_l_max))
 
 
+def flight_terms(
+    state: FixedWingState, params: FixedWingParams, wind: torch.Tensor
+) -> tuple[torch.Tensor, ...]:
+    """What a step's reward, cost, termination and observation read from the aircraft:
+    ``(roll, pitch, yaw, airspeed, alpha, beta, n_z)``, each ``(N,)`` (rad, m/s, g), for
+    ``state`` of one airframe ``params`` in ``wind`` (``(N, 3)`` m/s NED). ``n_z`` is the load
+    factor: aerodynamic and thrust force along body -z over m g."""
+    roll, pitch, yaw = quat_to_euler(state.quaternion)
+    rot = quat_to_rotation_matrix(state.quaternion)
+    va, alpha, beta = air_data(state, wind, rot)
+    force, _ = forces_and_moments(state, params, wind)
+    weight_z = rot[:, 2, 2] * params.mass * params.gravity
+    n_z = -(force[:, 2] - weight_z) / (params.mass * params.gravity)
+    return roll, pitch, yaw, va, alpha, beta, n_z
+
+
+@functools.cache
+def compiled_flight_terms():
+    """:func:`flight_terms` under ``torch.compile`` (one fused loop over the aircraft instead
+    of some sixty full-batch kernels; results equal to float rounding). Cached per process."""
+    compiled = torch.compile(flight_terms, dynamic=False)
+
+    def run(*args: Any) -> tuple[torch.Tensor, ...]:
+        with warnings.catch_warnings():
+            # The rotation helpers' constant tables are lru_cached: traced through, they
+            # become constants of the graph, which is what they are.
+            warnings.filterwarnings("ignore", "Dynamo detected a call to a `functools.lru_cache`")
+            return compiled(*args)
+
+    return run
+
+
 class AttitudeTrackingEnv(BatchedEnv):
     """Batched attitude tracking; see the module docstring for spaces, reward and cost.
 
@@ -515,9 +549,12 @@ class AttitudeTrackingEnv(BatchedEnv):
         """``(roll, pitch, yaw)`` rad of every row."""
         return quat_to_euler(self.fw.quaternion)
 
-    def errors(self) -> tuple[torch.Tensor, torch.Tensor]:
-        """Pitch error ``theta_c - theta`` and wrapped yaw error ``psi_c - psi`` (rad)."""
-        _, theta, psi = self.attitude()
+    def errors(
+        self, attitude: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Pitch error ``theta_c - theta`` and wrapped yaw error ``psi_c - psi`` (rad), from
+        ``attitude`` (:meth:`attitude`'s result, if the caller has it) or the state."""
+        _, theta, psi = self.attitude() if attitude is None else attitude
         pc, yc = self.commands()
         return pc - theta, wrap_angle(yc - psi)
 
@@ -685,10 +722,25 @@ class AttitudeTrackingEnv(BatchedEnv):
 
     def envelope_violation(self) -> torch.Tensor:
         """``(N,)`` bool: the current state lies outside the safety envelope."""
+        roll, pitch, _, _, alpha, _, n_z = self._flight_terms()
+        return self._violation(roll, pitch, alpha, n_z)
+
+    def _flight_terms(self) -> tuple[torch.Tensor, ...]:
+        """:func:`flight_terms` of every row: fused (compiled with ``compile_physics``) where
+        one airframe flies the whole batch, else per parameter group."""
+        if len(self._groups) == 1 and self._groups[0][1] is None:
+            terms = compiled_flight_terms() if self.compiled["compile_physics"] else flight_terms
+            return terms(self.fw, self.group_params[self._groups[0][0]], self.wind)
+        roll, pitch, yaw = self.attitude()
+        va, alpha, beta = air_data(self.fw, self.wind)
+        return roll, pitch, yaw, va, alpha, beta, self.load_factor()
+
+    def _violation(
+        self, roll: torch.Tensor, pitch: torch.Tensor, alpha: torch.Tensor, n_z: torch.Tensor
+    ) -> torch.Tensor:
+        """:meth:`envelope_violation` from the current state's roll, pitch, angle of attack
+        (rad) and load factor (g), each ``(N,)``, where the caller has them already."""
         cfg = self.config
-        roll, pitch, _ = self.attitude()
-        _, alpha, _ = air_data(self.fw, self.wind)
-        n_z = self.load_factor()
         altitude = -self.fw.position[:, 2]
         out = (roll.abs() > cfg.roll_limit_deg * DEG) | (pitch.abs() > cfg.pitch_limit_deg * DEG)
         out |= alpha.abs() > cfg.alpha_limit_deg * DEG
@@ -710,11 +762,12 @@ class AttitudeTrackingEnv(BatchedEnv):
             fw.position[bad, 2] = -cfg.position_max
             fw.velocity[bad, 0] = cfg.speed_min
             fw.quaternion[bad] = torch.tensor([1.0, 0.0, 0.0, 0.0], device=self.device)
-        roll, pitch, _ = self.attitude()
-        e_pitch, e_yaw = self.errors()
-        va, alpha, beta = air_data(fw, self.wind)
+        # Attitude and air data once for the whole step's terms (each costs a few full-batch
+        # kernels; the public helpers recompute them from the state).
+        roll, pitch, yaw, va, alpha, beta, n_z = self._flight_terms()
+        e_pitch, e_yaw = self.errors((roll, pitch, yaw))
         altitude = -fw.position[:, 2]
-        violation = self.envelope_violation() | ~finite
+        violation = self._violation(roll, pitch, alpha, n_z) | ~finite
         cost = violation.float()
 
         stalled = alpha.abs() > self.params.stall_alpha0
@@ -760,9 +813,8 @@ class AttitudeTrackingEnv(BatchedEnv):
     # ------------------------------------------------------------------ observe
     def _observe(self) -> torch.Tensor:
         cfg = self.config
-        roll, pitch, _ = self.attitude()
-        e_pitch, e_yaw = self.errors()
-        va, alpha, beta = air_data(self.fw, self.wind)
+        roll, pitch, yaw, va, alpha, beta, _ = self._flight_terms()
+        e_pitch, e_yaw = self.errors((roll, pitch, yaw))
         altitude = -self.fw.position[:, 2]
         a = cfg.angle_scale
         cols = [
