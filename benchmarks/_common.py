@@ -43,9 +43,12 @@ def machine_info() -> dict[str, Any]:
         nproc = subprocess.run(["nproc"], capture_output=True, text=True, env=env).stdout.strip()
     except OSError:
         nproc = str(os.cpu_count())
+    from uavrl.core.fastpath import cpu_info
+
     return {
         "nproc": nproc,
         "cpu_model": model,
+        "vector": cpu_info()["vector"],
         "platform": platform.platform(),
         "python": platform.python_version(),
     }
@@ -97,7 +100,9 @@ def header_lines(report: dict[str, Any]) -> list[str]:
     return [
         f"Command: `{report['command']}`  ",
         f"Date: {report['date']}  ",
-        f"Machine: {m['nproc']} cores, {m['cpu_model']}, {m['platform']}, Python {m['python']}  ",
+        f"Machine: {m['nproc']} cores, {m['cpu_model']}"
+        + (f" ({m['vector']})" if m.get("vector") else "")
+        + f", {m['platform']}, Python {m['python']}  ",
         f"Load before: `{report['load_before']}`  ",
         f"Load after: `{report['load_after']}`  ",
         "Versions: " + ", ".join(f"{k} {v}" for k, v in report["versions"].items()) + "  ",
