@@ -728,6 +728,7 @@ def cmd_score(args: argparse.Namespace) -> int:
     if args.out is not None and not args.out.strip():
         raise UsageError("--out is empty; give a folder")
     out = args.out or f"runs/score-{args.what}"
+    threads = _parse_threads(args.threads)
     if not args.controller.strip():
         raise UsageError("--controller is empty; give pid, shipped:NAME or a checkpoint path")
     try:
@@ -736,6 +737,7 @@ def cmd_score(args: argparse.Namespace) -> int:
         raise UsageError(f"--controller: {exc}") from None
     _check_writable_dir(out, "--out")
     extra = {"online": True} if args.online else {}
+    apply_threads(threads, compiled=False, num_envs=args.episodes)
     try:
         payload = protocol.score(resolved, args.episodes, args.change, out, **extra)
     except ValueError as exc:  # raised before flying: the change preset, --online's learner
@@ -1013,6 +1015,9 @@ def build_parser() -> argparse.ArgumentParser:
     score.add_argument("--change", default=None, help="change preset (nominal, aero_error, ...)")
     score.add_argument("--out", default=None, help="folder for plots and score.json")
     score.add_argument("--json", action="store_true")
+    score.add_argument(
+        "--threads", default="auto", help="torch CPU threads: auto (1 for the score's batches) or N"
+    )
     score.add_argument(
         "--online", action="store_true", help="adapt while flying (online meta-learning)"
     )

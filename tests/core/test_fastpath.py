@@ -170,9 +170,12 @@ def test_bench_reports_the_path_it_ran_and_refuses_bad_settings():
 @pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
 def test_auto_at_a_large_batch_flies_compiled_with_the_same_results(monkeypatch):
     """End to end with the default config: ``auto`` at the raycast's break-even batch compiles
-    the cast, and the episode is the eager one bit for bit (the cast is exact)."""
+    the cast, and the episode is the eager one bit for bit (the cast is exact). The threshold
+    is lowered to 64 envs, the batch that tests/tasks/test_urban_pursuit.py compiles already
+    (one compile for both in a suite run)."""
     monkeypatch.delenv(COMPILE_ENV_VAR, raising=False)
-    n = KERNELS["raycast"].min_envs
+    n = 64
+    monkeypatch.setitem(KERNELS, "raycast", fastpath.KernelRule(min_envs=n, compile_s=15.0))
     kwargs = {"density": 80, "compile_physics": "off"}
     fast = uavrl.get_task("urban-pursuit").make_env(num_envs=n, **kwargs)
     slow = uavrl.get_task("urban-pursuit").make_env(num_envs=n, compile_sensors="off", **kwargs)
@@ -212,3 +215,12 @@ def test_eval_sets_the_thread_count_it_is_given_and_refuses_a_bad_one(capsys):
         assert exc.value.code == 2 and "--threads must be 'auto'" in capsys.readouterr().err
     finally:
         torch.set_num_threads(before)
+
+
+def test_score_refuses_a_bad_thread_count_before_flying(capsys, tmp_path):
+    from uavrl.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["score", "attitude", "--threads", "0", "--out", str(tmp_path / "s")])
+    assert exc.value.code == 2 and "--threads must be 'auto'" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()
