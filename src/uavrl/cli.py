@@ -138,10 +138,8 @@ def _task_options(args: argparse.Namespace, task: TaskSpec, command: str) -> dic
 
 def _parse_threads(raw: str) -> int | None:
     """``--threads auto|N`` -> None (choose) or N."""
-    from uavrl.core.fastpath import parse_threads
-
     try:
-        return parse_threads(raw)
+        return fastpath.parse_threads(raw)
     except ValueError as exc:
         raise UsageError(str(exc)) from None
 
@@ -157,12 +155,10 @@ def _compile_kwargs(setting: str, task: TaskSpec) -> dict[str, Any]:
 def _will_compile(task: TaskSpec, num_envs: int, device: str, env_kwargs: dict[str, Any]) -> bool:
     """Whether the env that ``env_kwargs`` build will run any kernel compiled (False when
     they are invalid: building the env then reports what is wrong)."""
-    from uavrl.core.fastpath import will_compile
-
     try:
         config = task.parse_config(env_kwargs)
-        return will_compile(config, dict(task.compile_kernels), num_envs, device)
-    except (ValueError, TypeError, RuntimeError):
+        return fastpath.will_compile(config, dict(task.compile_kernels), num_envs, device)
+    except (ValueError, TypeError):
         return False
 
 

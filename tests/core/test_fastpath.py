@@ -53,8 +53,10 @@ def test_auto_without_a_compiler_stays_eager_and_on_says_what_is_missing(monkeyp
     monkeypatch.delenv(COMPILE_ENV_VAR, raising=False)
     monkeypatch.setattr(fastpath, "compiler_available", lambda: False)
     assert not resolve_compile("auto", "quadrotor_physics", 100_000, "cpu")
-    with pytest.raises(RuntimeError, match="C\\+\\+ compiler"):
+    with pytest.raises(ValueError, match="C\\+\\+ compiler"):
         resolve_compile("on", "quadrotor_physics", 1, "cpu")
+    with pytest.raises(ValueError, match="compile_physics: compiling quadrotor_physics"):
+        uavrl.get_task("urban-pursuit").make_env(num_envs=1, compile_physics="on")
 
 
 def test_the_process_override_replaces_auto_only(auto, monkeypatch):
@@ -224,3 +226,13 @@ def test_score_refuses_a_bad_thread_count_before_flying(capsys, tmp_path):
         main(["score", "attitude", "--threads", "0", "--out", str(tmp_path / "s")])
     assert exc.value.code == 2 and "--threads must be 'auto'" in capsys.readouterr().err
     assert not (tmp_path / "s").exists()
+
+
+def test_compile_on_without_a_compiler_is_a_usage_error_naming_the_field(monkeypatch, capsys):
+    from uavrl.cli import main
+
+    monkeypatch.setattr(fastpath, "compiler_available", lambda: False)
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "env", "--num-envs", "2", "--seconds", "0.1", "--compile", "on"])
+    err = capsys.readouterr().err
+    assert exc.value.code == 2 and "compile_physics: compiling" in err and "C++ compiler" in err

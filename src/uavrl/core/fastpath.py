@@ -110,7 +110,7 @@ def resolve_compile(
     ``num_envs`` on ``device``, given a ``compile_*`` field's ``setting``.
 
     ``"on"``/``True`` and ``"off"``/``False`` are obeyed (``"on"`` without a C++ compiler on a
-    CPU is a ``RuntimeError`` that says so, rather than inductor's long traceback at the first
+    CPU is a ``ValueError`` that says so, rather than inductor's long traceback at the first
     step); ``"auto"`` follows :data:`COMPILE_ENV_VAR` if set, else the kernel's rule.
     """
     check_compile_setting(setting, "compile setting")
@@ -119,7 +119,7 @@ def resolve_compile(
         setting = _process_override() or "auto"
     if setting in (True, "on"):
         if device.type == "cpu" and not compiler_available():
-            raise RuntimeError(
+            raise ValueError(
                 f"compiling {kernel} on the CPU needs a C++ compiler (g++, clang++ or $CXX) "
                 "on PATH; install one or set the compile field to 'auto' or 'off'"
             )
@@ -206,10 +206,13 @@ def resolve_compiled(
 ) -> dict[str, bool]:
     """``{field: compiled?}`` for each ``compile_*`` field of ``config`` named in ``kernels``
     (field -> kernel of :data:`KERNELS`): what an env runs, decided once when it is built."""
-    return {
-        field: resolve_compile(getattr(config, field), kernel, num_envs, device)
-        for field, kernel in kernels.items()
-    }
+    chosen = {}
+    for field, kernel in kernels.items():
+        try:
+            chosen[field] = resolve_compile(getattr(config, field), kernel, num_envs, device)
+        except ValueError as exc:
+            raise ValueError(f"{field}: {exc}") from None
+    return chosen
 
 
 @functools.cache
