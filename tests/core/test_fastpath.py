@@ -149,9 +149,9 @@ def _uavrl(*argv: str) -> subprocess.CompletedProcess:
     )  # timeout: a hang guard only
 
 
-def test_bench_reports_the_path_it_ran_and_refuses_bad_settings():
-    """Smoke test of the CLI wiring: the JSON records the thread count, the compile choice
-    and the CPU; bad ``--threads``/``--compile`` exit 2 with the flag named."""
+def test_bench_json_records_the_path_it_ran():
+    """Smoke test of the CLI wiring, as a user runs it (``python -m uavrl``): the JSON
+    records the thread count, the compile choice and the CPU."""
     import json
 
     run = _uavrl(
@@ -162,10 +162,18 @@ def test_bench_reports_the_path_it_ran_and_refuses_bad_settings():
     result = json.loads(run.stdout)
     assert result["threads"] == 1 and result["compiled"] == {"compile_physics": False}
     assert result["cpu_model"] and result["vector"]
-    bad = _uavrl("bench", "env", "--num-envs", "8", "--threads", "0")
-    assert bad.returncode == 2 and "--threads must be 'auto'" in bad.stderr
-    bad = _uavrl("bench", "env", "--num-envs", "8", "--compile", "maybe")
-    assert bad.returncode == 2 and "--compile" in bad.stderr
+
+
+@pytest.mark.parametrize(
+    "flag, value, message",
+    [("--threads", "0", "--threads must be 'auto'"), ("--compile", "maybe", "--compile")],
+)
+def test_bench_refuses_bad_fast_path_settings(capsys, flag, value, message):
+    from uavrl.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main(["bench", "env", "--num-envs", "8", flag, value])
+    assert exc.value.code == 2 and message in capsys.readouterr().err
 
 
 @pytest.mark.slow
