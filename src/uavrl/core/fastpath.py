@@ -1,13 +1,14 @@
 """The fast path chosen for the machine and the batch: compiled kernels or eager, and the
 number of torch threads.
 
-Every task config has ``compile_*`` fields (``compile_physics``; ``compile_sensors`` on urban
-pursuit, ``compile_camera`` on runway landing) that take ``"auto"`` (the default), ``"on"`` or
+Every task with compiled kernels has ``compile_*`` config fields (``compile_physics`` on urban
+pursuit, attitude tracking and runway landing; ``compile_sensors`` on urban pursuit,
+``compile_camera`` on runway landing) that take ``"auto"`` (the default), ``"on"`` or
 ``"off"`` (``True``/``False`` are read as on/off, as run folders written before ``auto``
 hold them). :func:`resolve_compile` turns ``"auto"`` into a decision when the env is built:
 
 - compiled where it pays: the kernel's batch is at least :attr:`KernelRule.min_envs` (the
-  break-even measured on this project's CPUs, counting the compile itself: see
+  break-even measured on this project's 2-core CPU, counting the compile itself: see
   ``docs/fast_path.md``), the device is a CPU and a C++ compiler is on ``PATH`` (inductor
   needs one there);
 - eager otherwise (small batches, no compiler, CUDA: the compiled CUDA path needs triton and
@@ -21,8 +22,8 @@ Threads: inductor's CPU kernels run OpenMP loops whose thread count is baked in 
 compile, and on a 2-core machine the compiled kernels at 2 threads are slower than at 1
 (measured: ``docs/fast_path.md``); small-tensor eager work is also fastest on one thread.
 :func:`choose_threads` gives the count uavrl's commands set (``--threads auto``, the default),
-:func:`apply_threads` sets it before any env is built (so compiled kernels are compiled for it)
-and returns it for the report. Code that builds envs itself picks its own thread count
+:func:`apply_threads` sets it before the env's first step (so compiled kernels are compiled
+for it) and returns it for the report. Code that builds envs itself picks its own thread count
 (``torch.set_num_threads``); the envs never change it behind the caller's back.
 """
 
