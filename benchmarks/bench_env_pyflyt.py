@@ -203,14 +203,13 @@ def run_uavrl(num_envs: int, threads: int | None, seconds: float, seed: int, com
     """One measurement; ``threads=None`` and ``compile="auto"``: uavrl's own choice."""
     import torch
 
-    from uavrl.core.fastpath import apply_threads, will_compile
+    from uavrl.core.fastpath import apply_threads_for_task
     from uavrl.eval.throughput import measure_env_throughput
     from uavrl.tasks.registry import get_task
 
     spec = get_task(UAVRL_TASK)
     kwargs = {} if compile == "auto" else {f: compile for f in spec.compile_kernels}
-    compiled = will_compile(spec.parse_config(kwargs), dict(spec.compile_kernels), num_envs, "cpu")
-    chosen = apply_threads(threads, compiled, num_envs)
+    chosen = apply_threads_for_task(spec, kwargs, num_envs, "cpu", threads)
     result = measure_env_throughput(UAVRL_TASK, num_envs, seconds, "cpu", seed, **kwargs)
     assert torch.get_num_threads() == chosen
     return {

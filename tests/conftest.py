@@ -16,7 +16,9 @@ import os
 
 os.environ.setdefault("UAVRL_COMPILE", "off")
 
-from hypothesis import HealthCheck, settings
+import pytest  # noqa: E402
+import torch  # noqa: E402
+from hypothesis import HealthCheck, settings  # noqa: E402
 
 settings.register_profile(
     "ci",
@@ -33,3 +35,14 @@ settings.register_profile(
     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
 )
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+@pytest.fixture(scope="module")
+def single_torch_thread():
+    """One torch thread for a module of tiny-tensor tests (intra-op threads only add latency:
+    on a 2-core CPU a 3x3 ``tril`` costs ~7 ms with two threads, ~1 us with one); restored
+    after. Modules opt in with ``pytestmark = pytest.mark.usefixtures("single_torch_thread")``."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -152,16 +152,6 @@ def _compile_kwargs(setting: str, task: TaskSpec) -> dict[str, Any]:
     return {field: setting for field in task.compile_kernels}
 
 
-def _will_compile(task: TaskSpec, num_envs: int, device: str, env_kwargs: dict[str, Any]) -> bool:
-    """Whether the env that ``env_kwargs`` build will run any kernel compiled (False when
-    they are invalid: building the env then reports what is wrong)."""
-    try:
-        config = task.parse_config(env_kwargs)
-        return fastpath.will_compile(config, dict(task.compile_kernels), num_envs, device)
-    except (ValueError, TypeError):
-        return False
-
-
 def _make_env(task: TaskSpec, num_envs: int, device: str, env_kwargs: dict[str, Any]):
     """The task's env; a bad option is a ``UsageError`` naming the flag that set it."""
     try:
@@ -654,8 +644,7 @@ def cmd_bench(args: argparse.Namespace) -> int:
     overrides = {**_compile_kwargs(args.compile, task), **_env_overrides(args.env_set, task)}
     if args.out is not None:
         _check_writable_file(args.out, "--out")
-    compiled = _will_compile(task, args.num_envs, args.device, overrides)
-    threads = apply_threads(threads, compiled, args.num_envs)
+    threads = fastpath.apply_threads_for_task(task, overrides, args.num_envs, args.device, threads)
     try:
         result = measure_env_throughput(
             task.name, args.num_envs, args.seconds, args.device, **overrides

@@ -185,7 +185,7 @@ def test_auto_at_a_large_batch_flies_compiled_with_the_same_results(monkeypatch)
     (one compile for both in a suite run)."""
     monkeypatch.delenv(COMPILE_ENV_VAR, raising=False)
     n = 64
-    monkeypatch.setitem(KERNELS, "raycast", fastpath.KernelRule(min_envs=n, compile_s=15.0))
+    monkeypatch.setitem(KERNELS, "raycast", fastpath.KernelRule(min_envs=n))
     kwargs = {"density": 80, "compile_physics": "off"}
     fast = uavrl.get_task("urban-pursuit").make_env(num_envs=n, **kwargs)
     slow = uavrl.get_task("urban-pursuit").make_env(num_envs=n, compile_sensors="off", **kwargs)

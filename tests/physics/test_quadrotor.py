@@ -30,14 +30,7 @@ MASS, G = 1.5, 9.81
 IXX, IYY, IZZ = 0.029125, 0.029125, 0.055225
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny matmuls + an oversubscribed shared CPU make OpenMP spin-waits dominate; pin to
-    one intra-op thread for these tests (restored afterwards). Results do not depend on it."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 
 @pytest.fixture(scope="module")

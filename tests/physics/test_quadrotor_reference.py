@@ -109,12 +109,7 @@ CASES = {  # name -> (mode, ControllerGains kwargs, per-vehicle wind)
 }
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 
 @cache

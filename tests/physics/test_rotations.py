@@ -27,14 +27,7 @@ from uavrl.physics.rotations import (
 F64 = torch.float64
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny matmuls + an oversubscribed shared CPU make OpenMP spin-waits dominate; pin to
-    one intra-op thread for these tests (restored afterwards). Results do not depend on it."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 
 def _gen(seed: int = 0) -> torch.Generator:

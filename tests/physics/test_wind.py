@@ -19,13 +19,7 @@ from uavrl.physics.wind import (
     turbulence_to_ned,
 )
 
-
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 
 def test_levels_are_the_spec_w20():

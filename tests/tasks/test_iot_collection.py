@@ -34,14 +34,7 @@ NO_REWARD = dict(
 )
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    """Tiny tensors: intra-op threads only add latency (on a 2-core CPU a 3x3 ``tril`` in
-    ``resolve_allocation`` costs ~7 ms with two threads, ~1 us with one). Restored after."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 
 def dict_action(path: torch.Tensor, allocation) -> dict[str, torch.Tensor]:

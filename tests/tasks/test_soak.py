@@ -140,12 +140,7 @@ def test_soak_runs_cover_every_task():
     assert {run.task for run in RUNS} == {task.name for task in uavrl.all_tasks()}
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _single_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("single_torch_thread")
 
 
 # ---------------------------------------------------------------------- actions

@@ -33,7 +33,7 @@ import functools
 import os
 import shutil
 from dataclasses import dataclass
-from typing import Literal
+from typing import Any, Literal
 
 import torch
 
@@ -53,18 +53,16 @@ class KernelRule:
     Attributes:
         min_envs: smallest batch (envs stepped by the kernel at once) at which the compiled
             kernel, with its compile time spread over a typical run, beats eager on a CPU.
-        compile_s: typical compile time on a cold inductor cache (s; for the report).
     """
 
     min_envs: int
-    compile_s: float
 
 
 KERNELS: dict[str, KernelRule] = {
-    "quadrotor_physics": KernelRule(min_envs=1024, compile_s=100.0),
-    "raycast": KernelRule(min_envs=1024, compile_s=100.0),
-    "fixed_wing_physics": KernelRule(min_envs=256, compile_s=40.0),
-    "camera": KernelRule(min_envs=1024, compile_s=60.0),
+    "quadrotor_physics": KernelRule(min_envs=1024),
+    "raycast": KernelRule(min_envs=1024),
+    "fixed_wing_physics": KernelRule(min_envs=256),
+    "camera": KernelRule(min_envs=1024),
 }
 """The kernels uavrl compiles, by name, with their ``"auto"`` rule.
 
@@ -188,11 +186,21 @@ def apply_threads(threads: int | None, compiled: bool, num_envs: int) -> int:
 def will_compile(config: object, kernels: dict[str, str], num_envs: int, device: str) -> bool:
     """Whether any of ``kernels`` (config field name -> kernel name) of ``config`` resolves to
     compiled: what :func:`apply_threads` needs to know before the env exists."""
-    return any(
-        resolve_compile(getattr(config, field), kernel, num_envs, device)
-        for field, kernel in kernels.items()
-        if hasattr(config, field)
-    )
+    return any(resolve_compiled(config, kernels, num_envs, device).values())
+
+
+def apply_threads_for_task(
+    task: Any, env_kwargs: dict[str, Any], num_envs: int, device: str, threads: int | None
+) -> int:
+    """:func:`apply_threads` for the env that ``task`` (a ``TaskSpec``) builds from
+    ``env_kwargs``: what ``uavrl bench`` sets before the env exists. Invalid kwargs count as
+    eager (building the env then reports what is wrong)."""
+    try:
+        config = task.parse_config(env_kwargs)
+        compiled = will_compile(config, dict(task.compile_kernels), num_envs, device)
+    except (ValueError, TypeError):
+        compiled = False
+    return apply_threads(threads, compiled, num_envs)
 
 
 def describe(choices: dict[str, bool], threads: int) -> str:

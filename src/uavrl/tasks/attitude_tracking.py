@@ -467,6 +467,9 @@ class AttitudeTrackingEnv(BatchedEnv):
         dev, n = self.device, num_envs
         self.compiled = resolve_compiled(cfg, COMPILE_KERNELS, num_envs, dev)
         """``{compile_* field: compiled?}``: what ``"auto"`` chose for this batch (or as set)."""
+        # _evaluate's flight terms, handed to the _observe that follows it on the same state
+        # (a step's two readers of one state); dropped by that _observe and by any reset.
+        self._evaluated_terms: tuple[torch.Tensor, ...] | None = None
         nominal = load_fixed_wing_params(cfg.aircraft)
         self.params = nominal
         #: Airframes of the three parameter groups: nominal, aero_error, mass_cg.
@@ -571,6 +574,7 @@ class AttitudeTrackingEnv(BatchedEnv):
             self.change = parse_change(options["change"])
 
     def _reset_envs(self, mask: torch.Tensor, options: dict[str, Any]) -> None:
+        self._evaluated_terms = None
         cfg, gen, dev = self.config, self.generator, self.device
         rows = mask.nonzero().squeeze(-1)
         m = rows.numel()
@@ -764,7 +768,9 @@ class AttitudeTrackingEnv(BatchedEnv):
             fw.quaternion[bad] = torch.tensor([1.0, 0.0, 0.0, 0.0], device=self.device)
         # Attitude and air data once for the whole step's terms (each costs a few full-batch
         # kernels; the public helpers recompute them from the state).
-        roll, pitch, yaw, va, alpha, beta, n_z = self._flight_terms()
+        terms = self._flight_terms()
+        self._evaluated_terms = terms
+        roll, pitch, yaw, va, alpha, beta, n_z = terms
         e_pitch, e_yaw = self.errors((roll, pitch, yaw))
         altitude = -fw.position[:, 2]
         violation = self._violation(roll, pitch, alpha, n_z) | ~finite
@@ -813,7 +819,8 @@ class AttitudeTrackingEnv(BatchedEnv):
     # ------------------------------------------------------------------ observe
     def _observe(self) -> torch.Tensor:
         cfg = self.config
-        roll, pitch, yaw, va, alpha, beta, _ = self._flight_terms()
+        terms, self._evaluated_terms = self._evaluated_terms, None
+        roll, pitch, yaw, va, alpha, beta, _ = terms if terms is not None else self._flight_terms()
         e_pitch, e_yaw = self.errors((roll, pitch, yaw))
         altitude = -self.fw.position[:, 2]
         a = cfg.angle_scale
