@@ -27,8 +27,12 @@ D     concentrated right of it: the mirror image of C, around (north 0.25 L, eas
 ====  ===========================================================================
 
 ``random`` draws every device uniformly in ``[0.05 L, 0.95 L]^2``; ``mixed`` draws one of A-D
-per episode (for training on all four). Every layout adds Gaussian jitter of
-``layout_jitter`` m per device and episode (clipped to the region).
+per episode (for training on all four). The procedural families of
+:mod:`uavrl.tasks.iot_layouts` (``uniform``, ``clustered``, ``line``, ``s-curve``, ``arc``,
+``ring``) draw the shape, extent, position and orientation per episode; ``families`` draws one
+of the training families per episode and ``held-out`` one of the two kept for evaluation.
+Every layout adds Gaussian jitter of ``layout_jitter`` m per device and episode (clipped to the
+region).
 
 Spaces (per sub-env; ``D = num_devices``, ``K = num_channels``)
 
@@ -106,8 +110,10 @@ total), ``energy_used_j``, ``reached_destination``, ``energy_exhausted``, ``time
 (steps), ``below_reserve`` (1 if the energy ever fell below the reserve), ``devices_done``
 (devices fully uploaded).
 
-Reset options: ``{"layout": "A"|"B"|"C"|"D"|"random"|"mixed"}`` changes the layout from this
-reset on.
+Reset options: ``{"layout": LAYOUT}`` (any :class:`Layout` value) changes the layout from this
+reset on; ``{"scene": IoTScene(positions, data_bits)}`` gives every sub-env its devices and data
+volumes explicitly (no jitter), from this reset on, until a ``layout`` option replaces it (the
+optimised reference of :mod:`uavrl.controllers.iot_reference` replays evaluation scenes so).
 """
 
 from __future__ import annotations
@@ -131,6 +137,13 @@ from uavrl.sensors.radio import (
     greedy_allocation,
     validate_allocation,
 )
+from uavrl.tasks.iot_layouts import (
+    FAMILIES,
+    HELDOUT_FAMILIES,
+    TRAINING_FAMILIES,
+    Family,
+    sample_family,
+)
 from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
 
 ENV_ID = "uavrl/IoTCollection-v0"
@@ -146,9 +159,36 @@ class Layout(enum.StrEnum):
     D = "D"
     RANDOM = "random"
     MIXED = "mixed"
+    UNIFORM = "uniform"
+    CLUSTERED = "clustered"
+    LINE = "line"
+    S_CURVE = "s-curve"
+    ARC = "arc"
+    RING = "ring"
+    FAMILIES = "families"
+    """One of the training families (uniform, clustered, line, s-curve) per episode."""
+    HELDOUT = "held-out"
+    """One of the held-out families (arc, ring) per episode."""
 
 
 FIXED_LAYOUTS = (Layout.A, Layout.B, Layout.C, Layout.D)
+FAMILY_LAYOUTS = tuple(Layout(f.value) for f in FAMILIES)
+"""The procedural families of :mod:`uavrl.tasks.iot_layouts`, as layouts."""
+FAMILY_MIXES = {
+    Layout.FAMILIES: tuple(Layout(f.value) for f in TRAINING_FAMILIES),
+    Layout.HELDOUT: tuple(Layout(f.value) for f in HELDOUT_FAMILIES),
+}
+
+
+@dataclass(frozen=True)
+class IoTScene:
+    """Explicit devices for every sub-env, in place of a drawn layout (reset option
+    ``{"scene": IoTScene(...)}``): ``positions`` (num_envs, D, 2) m (north, east) and
+    ``data_bits`` (num_envs, D) bits, both used as given (no jitter). Row ``i`` is sub-env
+    ``i``'s scene at every reset until another ``scene`` or ``layout`` option replaces it."""
+
+    positions: torch.Tensor
+    data_bits: torch.Tensor
 
 
 class DataVisibility(enum.StrEnum):
@@ -178,7 +218,9 @@ class IoTCollectionConfig:
     num_channels: Annotated[int, Range(1, 32)] = 3
     """Radio channels K (>= 1)."""
     layout: Layout = Layout.MIXED
-    """Device layout: A, B, C, D, random, or mixed (one of A-D per episode)."""
+    """Device layout: A, B, C, D, random, mixed (one of A-D per episode), a procedural family
+    (uniform, clustered, line, s-curve, arc, ring; :mod:`uavrl.tasks.iot_layouts`), families
+    (one training family per episode) or held-out (arc or ring per episode)."""
     allocation_mode: AllocationMode = AllocationMode.AGENT
     """agent: the action allocates channels; greedy: the env allocates by rate."""
     data_visibility: DataVisibility = DataVisibility.LINKED
@@ -389,7 +431,7 @@ class IoTCollectionEnv(BatchedEnv):
         device: torch device of all state.
     """
 
-    reset_option_keys = ("layout",)
+    reset_option_keys = ("layout", "scene")
 
     def __init__(
         self,
@@ -455,6 +497,7 @@ class IoTCollectionEnv(BatchedEnv):
         )
         dev = self.device
         self.layout = cfg.layout
+        self.scene: IoTScene | None = None
         n = num_envs
         self.start_xy = torch.tensor(cfg.start, device=dev)
         self.destination_xy = torch.tensor(cfg.destination, device=dev)
@@ -500,6 +543,28 @@ class IoTCollectionEnv(BatchedEnv):
             except ValueError:
                 allowed = [m.value for m in Layout]
                 raise ValueError(f"layout must be one of {allowed}, got {value!r}") from None
+            self.scene = None
+        if "scene" in options:
+            self.scene = self._checked_scene(options["scene"])
+
+    def _checked_scene(self, scene: Any) -> IoTScene:
+        if not isinstance(scene, IoTScene):
+            raise ValueError(f"scene must be an IoTScene, got {type(scene).__name__}")
+        n, d, size = self.num_envs, self.config.num_devices, self.config.region_size
+        positions = torch.as_tensor(scene.positions, dtype=torch.float32, device=self.device)
+        data = torch.as_tensor(scene.data_bits, dtype=torch.float64, device=self.device)
+        if tuple(positions.shape) != (n, d, 2):
+            raise ValueError(
+                f"scene.positions must have shape {(n, d, 2)} (num_envs, num_devices, "
+                f"north/east), got {tuple(positions.shape)}"
+            )
+        if tuple(data.shape) != (n, d):
+            raise ValueError(f"scene.data_bits must have shape {(n, d)}, got {tuple(data.shape)}")
+        if not bool(((positions >= 0) & (positions <= size)).all()):
+            raise ValueError(f"scene.positions must lie in the region [0, {size:g}] m")
+        if not bool((torch.isfinite(data) & (data > 0)).all()):
+            raise ValueError("scene.data_bits must be finite and > 0")
+        return IoTScene(positions, data)
 
     def validate_action(self, action: Any) -> Any:
         """Check a step's action; return it as tensors on the env's device.
@@ -576,6 +641,30 @@ class IoTCollectionEnv(BatchedEnv):
         if m == 0:
             return
         n_dev, size = cfg.num_devices, cfg.region_size
+        if self.scene is not None:
+            self._place_devices(rows, self.scene.positions[rows], -2)
+            self.initial_data[rows] = self.scene.data_bits[rows]
+            self.remaining_data[rows] = self.scene.data_bits[rows]
+            self._reset_flight(rows)
+            return
+        if self.layout in FAMILY_LAYOUTS or self.layout in FAMILY_MIXES:
+            xy, which = self._draw_families(m)
+        else:
+            xy, which = self._draw_line_layouts(m)
+        jitter = cfg.layout_jitter * torch.randn(m, n_dev, 2, generator=gen, device=dev)
+        self._place_devices(rows, (xy + jitter).clamp(0.0, size), which)
+        volume = cfg.data_volume_min + (cfg.data_volume_max - cfg.data_volume_min) * torch.rand(
+            m, n_dev, generator=gen, device=dev, dtype=torch.float64
+        )
+        self.initial_data[rows] = volume
+        self.remaining_data[rows] = volume
+        self._reset_flight(rows)
+
+    def _draw_line_layouts(self, m: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """A-D, random or mixed: positions (m, D, 2) m before jitter and the layout index
+        (0-3 = A-D, -1 = random). The random draws keep their order of earlier releases, so
+        seeds give the same scenes as before the families existed."""
+        cfg, gen, dev = self.config, self.generator, self.device
         if self.layout is Layout.MIXED:
             which = torch.randint(0, len(FIXED_LAYOUTS), (m,), generator=gen, device=dev)
         elif self.layout is Layout.RANDOM:
@@ -583,18 +672,32 @@ class IoTCollectionEnv(BatchedEnv):
         else:
             which = torch.full((m,), FIXED_LAYOUTS.index(self.layout), device=dev)
         nominal = torch.stack([self._nominal[layout] for layout in FIXED_LAYOUTS])  # (4, D, 2)
-        uniform = (0.05 + 0.9 * torch.rand(m, n_dev, 2, generator=gen, device=dev)) * size
+        uniform = 0.05 + 0.9 * torch.rand(m, cfg.num_devices, 2, generator=gen, device=dev)
+        uniform = uniform * cfg.region_size
         xy = torch.where((which >= 0)[:, None, None], nominal[which.clamp_min(0)], uniform)
-        jitter = cfg.layout_jitter * torch.randn(m, n_dev, 2, generator=gen, device=dev)
-        xy = (xy + jitter).clamp(0.0, size)
-        self.device_position[rows] = torch.cat([xy, torch.zeros(m, n_dev, 1, device=dev)], -1)
-        self.device_layout[rows] = which
-        volume = cfg.data_volume_min + (cfg.data_volume_max - cfg.data_volume_min) * torch.rand(
-            m, n_dev, generator=gen, device=dev, dtype=torch.float64
-        )
-        self.initial_data[rows] = volume
-        self.remaining_data[rows] = volume
+        return xy, which
 
+    def _draw_families(self, m: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """A procedural family, or a mix of them one per episode: positions (m, D, 2) m before
+        jitter and the layout index (4 + index in FAMILY_LAYOUTS)."""
+        cfg, gen, dev = self.config, self.generator, self.device
+        kinds = FAMILY_MIXES.get(self.layout, (self.layout,))
+        pick = torch.randint(0, len(kinds), (m,), generator=gen, device=dev)
+        xy = torch.zeros(m, cfg.num_devices, 2, device=dev)
+        for i, kind in enumerate(kinds):
+            drawn = sample_family(Family(kind.value), m, cfg.num_devices, cfg.region_size, gen, dev)
+            xy = torch.where((pick == i)[:, None, None], drawn, xy)
+        index = torch.tensor([FAMILY_LAYOUTS.index(k) for k in kinds], device=dev)
+        return xy, index[pick] + len(FIXED_LAYOUTS)
+
+    def _place_devices(self, rows: torch.Tensor, xy: torch.Tensor, which) -> None:
+        m, n_dev = xy.shape[:2]
+        self.device_position[rows] = torch.cat([xy, xy.new_zeros(m, n_dev, 1)], -1)
+        self.device_layout[rows] = which
+
+    def _reset_flight(self, rows: torch.Tensor) -> None:
+        """The UAV at the start, heading for the destination, with full energy and time."""
+        cfg, dev = self.config, self.device
         heading = self.destination_xy - self.start_xy
         heading = heading / heading.norm()
         position = torch.cat([self.start_xy, torch.tensor([-cfg.altitude], device=dev)])
@@ -729,12 +832,18 @@ class IoTCollectionEnv(BatchedEnv):
         )
 
     # ------------------------------------------------------------------ per episode
-    def episode_layout(self, row: int = 0) -> Layout:
+    def episode_layout(self, row: int = 0) -> Layout | None:
         """The device layout of sub-env ``row``'s current episode, drawn at its reset: one of
-        :data:`FIXED_LAYOUTS` (``layout="mixed"`` draws one per episode) or ``Layout.RANDOM``
-        (devices uniform over the region); the devices are at ``device_position[row]``."""
+        :data:`FIXED_LAYOUTS` (``layout="mixed"`` draws one per episode), ``Layout.RANDOM``
+        (devices uniform over the region), one of :data:`FAMILY_LAYOUTS` (``families`` and
+        ``held-out`` draw one per episode), or None for a given ``scene``; the devices are at
+        ``device_position[row]``."""
         index = int(self.device_layout[row])
-        return FIXED_LAYOUTS[index] if index >= 0 else Layout.RANDOM
+        if index == -2:
+            return None
+        if index < 0:
+            return Layout.RANDOM
+        return (*FIXED_LAYOUTS, *FAMILY_LAYOUTS)[index]
 
 
 TASK = register(
