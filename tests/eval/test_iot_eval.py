@@ -9,11 +9,16 @@ import torch
 
 from uavrl.cli import main
 from uavrl.controllers.iot_planner import IoTPlannerPolicy
+from uavrl.core.seeding import evaluation_seed
 from uavrl.eval.iot_collection import (
+    REFERENCE_LABEL,
     IoTEvalConfig,
     evaluate_layouts,
+    evaluate_reference,
+    evaluation_scenes,
     layout_seed,
     run_layout,
+    share_of_reference,
     write_report,
 )
 from uavrl.tasks.iot_collection import IoTCollectionEnv
@@ -73,6 +78,61 @@ def test_bad_eval_config_names_the_problem():
         IoTEvalConfig(layouts=("A", "E")).validate()
     with pytest.raises(ValueError, match="episodes"):
         IoTEvalConfig(episodes=0).validate()
+    with pytest.raises(ValueError, match="reference must be one of none, optimised"):
+        IoTEvalConfig(reference="best").validate()
+    with pytest.raises(ValueError, match="reference_generations"):
+        IoTEvalConfig(reference_generations=0).validate()
+
+
+def test_the_lines_layouts_keep_their_evaluation_seeds():
+    """The families' seeds come after A-D and random, so the line's tables do not move."""
+    for index, layout in enumerate(("A", "B", "C", "D", "random")):
+        assert layout_seed(layout) == evaluation_seed("iot", 1000 * index)
+    families = ("uniform", "clustered", "line", "s-curve", "arc", "ring")
+    seeds = {layout_seed(x) for x in ("A", "B", "C", "D", "random", *families)}
+    assert len(seeds) == 11
+
+
+def test_the_reference_row_flies_the_optimised_schedules_on_the_evaluation_scenes(tmp_path):
+    config = IoTEvalConfig(layouts=("ring",), episodes=3, reference="optimised",
+                           reference_generations=1)  # fmt: skip
+    reference = evaluate_reference({}, config, progress=False, cache_dir=tmp_path)["ring"]
+    [file] = tmp_path.glob("*.json")
+    stored = json.loads(file.read_text())
+    # flown by run_layout on the protocol's scenes = flown in the search's own batch
+    assert reference.data_fractions == pytest.approx(stored["data_fraction"], abs=1e-6)
+    assert share_of_reference(reference, reference) == 1.0
+    quality = reference.reference
+    assert quality["scenes"] == 3 and quality["feasible"] == 3 and quality["cached"] is False
+    assert quality["beats_planner"] + quality["ties_planner"] <= 3
+    positions, _ = evaluation_scenes({}, "ring", 3)
+    assert torch.equal(torch.tensor(reference.devices)[:, :2], positions[0])
+    again = evaluate_reference({}, config, progress=False, cache_dir=tmp_path)["ring"]
+    assert again.reference["cached"] is True
+    assert again.data_fractions == reference.data_fractions
+
+
+def test_cli_eval_with_the_reference_reports_every_method_as_a_share_of_it(
+    tmp_path, monkeypatch, capsys
+):
+    monkeypatch.setenv("UAVRL_CACHE", str(tmp_path / "cache"))
+    out = tmp_path / "report"
+    assert main(["eval", "iot-collection", "--policy", "planner", "--layouts", "A,ring",
+                 "--episodes", "2", "--reference", "optimised", "--reference-generations",
+                 "1", "--out", str(out)]) == 0  # fmt: skip
+    text = (out / "report.md").read_text()
+    assert "% of the optimised reference" in text and "ring (held out)" in text
+    payload = json.loads((out / "results.json").read_text())
+    assert list(payload["methods"]) == [REFERENCE_LABEL, "planner (TSP + greedy)"]
+    planner = payload["methods"]["planner (TSP + greedy)"]["layouts"]["ring"]
+    reference = payload["methods"][REFERENCE_LABEL]["layouts"]["ring"]
+    ratios = [p / r for p, r in zip(planner["data_fractions"], reference["data_fractions"],
+                                    strict=True)]  # fmt: skip
+    assert planner["share_of_reference"] == pytest.approx(sum(ratios) / 2)
+    assert reference["share_of_reference"] == 1.0
+    header = (out / "results.csv").read_text().splitlines()[0]
+    assert header.endswith(",share_of_reference")
+    assert len(list((tmp_path / "cache" / "iot_reference").glob("*.json"))) == 2
 
 
 def test_smoke_report_files(tmp_path):
@@ -102,6 +162,7 @@ def test_cli_eval_json_schema(capsys):
     [
         (["eval", "iot-collection", "--policy", "planner", "--layouts", "A,Q"], "unknown layout"),
         (["eval", "iot-collection", "--policy", "planner", "--episodes", "0"], "episodes"),
+        (["eval", "iot-collection", "--policy", "planner", "--reference", "x"], "--reference"),
         (["eval", "iot-collection", "--policy", "shipped:nope"], "no shipped policy 'nope'"),
         (["train", "iot-collection", "--algo", "ppo"], "unknown algorithm 'ppo' for iot"),
         (["train", "iot-collection", "--algo", "lstm-hppo", "--num-devices", "0"], "num_devices"),

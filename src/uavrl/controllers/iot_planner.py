@@ -226,6 +226,16 @@ class IoTPlannerPolicy:
             order[row] = -1
             order[row, : len(tour)] = torch.as_tensor(tour, dtype=torch.long)
 
+    def _dwell_limit(self, share: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+        """Seconds the UAV may circle device ``target`` (N,) before giving up on it: its share
+        of the slack (N,) s. A subclass flying a given schedule replaces this."""
+        return share
+
+    def _loiter_shift(self, target: torch.Tensor) -> torch.Tensor | float:
+        """Offset of the circle's centre from device ``target`` (N,), (N, 2) m: 0 (the
+        planner circles the device itself)."""
+        return 0.0
+
     @torch.no_grad()
     def act(self, obs: torch.Tensor, state=None):
         task, size = self.task, self.task.region_size
@@ -267,11 +277,12 @@ class IoTPlannerPolicy:
                 time_left - tour_time - self.planner.time_margin, spare_energy / self.loiter_power
             )
             share = slack.clamp_min(0.0) / pending.sum(dim=1).clamp_min(1)
-            give_up = has_next & (dwell > share)
+            give_up = has_next & (dwell > self._dwell_limit(share, target_device))
             if not bool(give_up.any()):
                 break
             order[rows[give_up], first[give_up]] = -1
         device_offset = parts.device_offset[rows, target_device] * size
+        device_offset = device_offset + self._loiter_shift(target_device)
 
         # go home when the time or energy left is close to what the direct flight needs
         home_offset = parts.to_destination * size

@@ -1,17 +1,26 @@
 """The IoT data-collection protocol: data collected per device layout and method.
 
-For each layout (A-D of the line, or ``random``), ``episodes`` episodes run as one batch on a
-fixed evaluation seed (disjoint from training seeds); every row runs exactly one episode. Per
-layout and method the table gives the mean data collected (bits and % of the total), energy
-used, the rate of reaching the destination and the limit violations; figures: a bar chart of
-data collected per layout and method, the flight paths of the first episode of each layout
-with the devices and the links, and (for methods that accept any ``N`` and ``K``, such as the
-planner) data collected against the number of channels and of devices.
+For each layout (A-D of the line, ``random``, or a procedural family of
+:mod:`uavrl.tasks.iot_layouts`), ``episodes`` episodes run as one batch on a fixed evaluation
+seed (disjoint from training seeds); every row runs exactly one episode. Per layout and method
+the table gives the mean data collected (bits and % of the total), energy used, the rate of
+reaching the destination and the limit violations; figures: a bar chart of data collected per
+layout and method, the flight paths of the first episode of each layout with the devices and
+the links, and (for methods that accept any ``N`` and ``K``, such as the planner) data
+collected against the number of channels and of devices.
+
+With ``reference="optimised"`` every evaluation scene also gets its optimised flight
+(:mod:`uavrl.controllers.iot_reference`, cached per scene set), flown as the method
+"optimised reference", and a second table gives every method's data as % of it (the mean over
+episodes of the per-episode ratio), with the reference's own quality: how often it beats the
+planner, how far its restarts disagree, and the relaxation bound. Layouts of the held-out
+families (:data:`~uavrl.tasks.iot_layouts.HELDOUT_FAMILIES`) are marked in the tables.
 """
 
 from __future__ import annotations
 
 import csv
+import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,9 +32,21 @@ from uavrl.core.jsonio import write_json
 from uavrl.core.policy import Policy, reset_state
 from uavrl.core.progress import progress_bar
 from uavrl.core.seeding import evaluation_seed
-from uavrl.tasks.iot_collection import FIXED_LAYOUTS, IoTCollectionConfig, IoTCollectionEnv, Layout
+from uavrl.tasks.iot_collection import (
+    FAMILY_LAYOUTS,
+    FIXED_LAYOUTS,
+    IoTCollectionConfig,
+    IoTCollectionEnv,
+    Layout,
+)
+from uavrl.tasks.iot_layouts import HELDOUT_FAMILIES
 
 DEFAULT_LAYOUTS = ("A", "B", "C", "D")
+EVALUATION_LAYOUTS = tuple(m.value for m in (*FIXED_LAYOUTS, Layout.RANDOM, *FAMILY_LAYOUTS))
+"""Layouts the protocol evaluates, in the order of their evaluation seeds."""
+HELDOUT_LAYOUTS = frozenset(f.value for f in HELDOUT_FAMILIES)
+REFERENCE_LABEL = "optimised reference"
+REFERENCES = ("none", "optimised")
 METRICS = (
     "data_fraction",
     "data_collected_bits",
@@ -43,16 +64,31 @@ class IoTEvalConfig:
     """Settings of the IoT protocol."""
 
     layouts: tuple[str, ...] = DEFAULT_LAYOUTS
-    """Layouts to evaluate: A, B, C, D, random."""
+    """Layouts to evaluate: A, B, C, D, random, uniform, clustered, line, s-curve, arc, ring."""
     episodes: int = 16
     """Episodes per layout (each on its own evaluation scene: jitter and data volumes)."""
     device: str = "cpu"
     """Torch device of the evaluation envs."""
     sweeps: bool = False
     """Reports: add the planner's data collected against channels and devices."""
+    reference: str = "none"
+    """none, or optimised: add the optimised reference and every method's % of it."""
+    reference_generations: int = 120
+    """CMA-ES generations of the optimised reference (fewer: a quicker, weaker reference)."""
 
     def validate(self) -> IoTEvalConfig:
-        allowed = [m.value for m in (*FIXED_LAYOUTS, Layout.RANDOM)]
+        allowed = EVALUATION_LAYOUTS
+        if self.reference not in REFERENCES:
+            raise ValueError(f"reference must be one of {', '.join(REFERENCES)}, "
+                             f"got {self.reference!r}")  # fmt: skip
+        if (
+            isinstance(self.reference_generations, bool)
+            or not isinstance(self.reference_generations, int)
+            or self.reference_generations < 1
+        ):
+            raise ValueError(
+                f"reference_generations must be an integer >= 1, got {self.reference_generations!r}"
+            )
         if not self.layouts:
             raise ValueError("layouts must not be empty")
         for layout in self.layouts:
@@ -79,12 +115,27 @@ class LayoutResult:
     links: list[list[int]] = field(default_factory=list)
     config: IoTCollectionConfig | None = None
     """The env's config (region size, start and destination of the flight-path plot)."""
+    data_fractions: list[float] = field(default_factory=list)
+    """Each episode's data fraction, in the order of the evaluation scenes."""
+    reference: dict[str, Any] | None = None
+    """For the optimised reference only: its quality on this layout (see
+    :func:`evaluate_reference`)."""
 
 
 def layout_seed(layout: str) -> int:
-    """The fixed evaluation seed of a layout."""
-    index = [m.value for m in (*FIXED_LAYOUTS, Layout.RANDOM)].index(layout)
-    return evaluation_seed("iot", 1000 * index)
+    """The fixed evaluation seed of a layout (A-D and random keep their seeds of before the
+    families: the families' seeds come after theirs)."""
+    return evaluation_seed("iot", 1000 * EVALUATION_LAYOUTS.index(layout))
+
+
+def evaluation_scenes(
+    env_kwargs: dict[str, Any], layout: str, episodes: int, device: str = "cpu"
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """The scenes :func:`run_layout` flies for ``layout``: device positions (episodes, D, 2)
+    m and data volumes (episodes, D) bits, on CPU."""
+    env = IoTCollectionEnv(num_envs=episodes, device=device, **{**env_kwargs, "layout": layout})
+    env.reset(seed=layout_seed(layout))
+    return env.device_position[..., :2].cpu().clone(), env.initial_data.cpu().clone()
 
 
 def run_layout(
@@ -121,7 +172,8 @@ def run_layout(
         if bool(done.all()):
             break
     means = {k: float(v.mean()) for k, v in sums.items()}
-    return LayoutResult(layout, means, devices, path, links, env.config)
+    fractions = sums["data_fraction"].tolist()
+    return LayoutResult(layout, means, devices, path, links, env.config, fractions)
 
 
 def evaluate_layouts(
@@ -139,6 +191,70 @@ def evaluate_layouts(
     ):
         out[layout] = run_layout(policy, env_kwargs, layout, config.episodes, config.device)
     return out
+
+
+def reference_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
+    """The task a policy's env kwargs make, as the reference flies it (its own allocation,
+    the layout set by the protocol)."""
+    return {k: v for k, v in env_kwargs.items() if k not in ("layout", "allocation_mode")}
+
+
+def evaluate_reference(
+    env_kwargs: dict[str, Any],
+    config: IoTEvalConfig,
+    progress: bool = True,
+    cache_dir: str | Path | None = None,
+) -> dict[str, LayoutResult]:
+    """The optimised reference on every layout of ``config``: ``{layout: LayoutResult}``.
+
+    Per layout the evaluation scenes are optimised (or read from the cache), and the
+    schedules are flown by :func:`run_layout` like any method. Each result's ``reference``
+    holds: ``beats_planner`` (scenes where it collects more than the planner, of
+    ``scenes``), ``restart_spread`` (mean gap between restarts, fraction of all data),
+    ``upper_bound`` (mean relaxation bound), ``at_bound`` (scenes where the reference
+    reaches the bound: solved optimally), ``feasible`` (scenes whose best schedule keeps
+    every limit and arrives), ``cache`` (the file) and ``cached``.
+    """
+    from uavrl.controllers.iot_reference import (
+        IoTSchedulePolicy,
+        ReferenceConfig,
+        cached_reference,
+    )
+
+    search = ReferenceConfig(generations=config.reference_generations)
+    out = {}
+    for layout in progress_bar(
+        config.layouts, desc="optimised reference", disable=not progress, leave=False
+    ):
+        positions, data = evaluation_scenes(env_kwargs, layout, config.episodes, config.device)
+        found, file, cached = cached_reference(
+            positions, data, env_kwargs, search, cache_dir, progress
+        )
+        policy = IoTSchedulePolicy.for_task(found.schedule, env_kwargs)
+        result = run_layout(policy, env_kwargs, layout, config.episodes, config.device)
+        flown = torch.tensor(result.data_fractions, dtype=torch.float64)
+        planner = torch.tensor(found.planner_fraction, dtype=torch.float64)
+        result.reference = {
+            "beats_planner": int((flown > planner + 1e-9).sum()),
+            "ties_planner": int(((flown - planner).abs() <= 1e-9).sum()),
+            "scenes": len(found.planner_fraction),
+            "planner_data_fraction": float(planner.mean()),
+            "restart_spread": sum(found.restart_spread) / len(found.restart_spread),
+            "upper_bound": sum(found.upper_bound) / len(found.upper_bound),
+            "at_bound": int((flown >= torch.tensor(found.upper_bound) - 1e-6).sum()),
+            "feasible": int(sum(found.feasible)),
+            "cache": str(file),
+            "cached": cached,
+        }
+        out[layout] = result
+    return out
+
+
+def share_of_reference(method: LayoutResult, reference: LayoutResult) -> float:
+    """Mean over episodes of ``method``'s data over the reference's on the same scene."""
+    pairs = zip(method.data_fractions, reference.data_fractions, strict=True)
+    ratios = [m / max(r, 1e-9) for m, r in pairs]
+    return sum(ratios) / len(ratios)
 
 
 def sweep(
@@ -167,13 +283,67 @@ def sweep(
 
 # ---------------------------------------------------------------------------- reports
 def results_to_json(results: dict[str, dict[str, LayoutResult]]) -> dict[str, Any]:
-    """``{"methods": {label: {"layouts": {layout: means}}}}``."""
-    return {
-        "methods": {
-            label: {"layouts": {layout: r.means for layout, r in per.items()}}
-            for label, per in results.items()
-        }
-    }
+    """``{"methods": {label: {"layouts": {layout: means}}}}``; with the optimised reference
+    every mean also has ``share_of_reference``, and the reference's layouts its
+    ``reference`` quality."""
+    reference = results.get(REFERENCE_LABEL)
+    methods: dict[str, Any] = {}
+    for label, per in results.items():
+        layouts = {}
+        for layout, r in per.items():
+            entry: dict[str, Any] = dict(r.means)
+            entry["data_fractions"] = r.data_fractions
+            if reference is not None:
+                entry["share_of_reference"] = share_of_reference(r, reference[layout])
+            if r.reference is not None:
+                entry["reference"] = r.reference
+            layouts[layout] = entry
+        methods[label] = {"layouts": layouts}
+    return {"methods": methods, "held_out_layouts": sorted(HELDOUT_LAYOUTS)}
+
+
+def layout_heading(layout: str) -> str:
+    """A table's column heading: held-out families are marked."""
+    return f"{layout} (held out)" if layout in HELDOUT_LAYOUTS else layout
+
+
+def reference_table(results: dict[str, dict[str, LayoutResult]]) -> str:
+    """Every method's data as % of the optimised reference (mean over episodes of the
+    per-episode ratio), and the reference's quality per layout."""
+    reference = results[REFERENCE_LABEL]
+    layouts = list(reference)
+    lines = [
+        "Data collected, % of the optimised reference on the same scenes",
+        "",
+        "| method | " + " | ".join(layout_heading(x) for x in layouts) + " | mean |",
+        "|---|" + "---|" * (len(layouts) + 1),
+    ]
+    for label, per in results.items():
+        if label == REFERENCE_LABEL:
+            continue
+        shares = [share_of_reference(per[layout], reference[layout]) for layout in layouts]
+        cells = " | ".join(f"{100 * x:.1f}" for x in shares)
+        lines.append(f"| {label} | {cells} | {100 * sum(shares) / len(shares):.1f} |")
+    lines += [
+        "",
+        "The reference: scenes where it beats / ties the planner; mean gap between its "
+        "restarts; mean relaxation bound (% of all data no flight can exceed); scenes at the "
+        "bound (solved optimally)",
+        "",
+        "| | " + " | ".join(layout_heading(x) for x in layouts) + " |",
+        "|---|" + "---|" * len(layouts),
+    ]
+    quality = [reference[layout].reference or {} for layout in layouts]
+    rows = (
+        ("beats / ties planner", lambda q: f"{q['beats_planner']} / {q['ties_planner']} of "
+                                           f"{q['scenes']}"),
+        ("restart gap (pp)", lambda q: f"{100 * q['restart_spread']:.2f}"),
+        ("upper bound %", lambda q: f"{100 * q['upper_bound']:.1f}"),
+        ("at the bound", lambda q: f"{q['at_bound']} of {q['scenes']}"),
+    )  # fmt: skip
+    for name, cell in rows:
+        lines.append(f"| {name} | " + " | ".join(cell(q) for q in quality) + " |")
+    return "\n".join(lines)
 
 
 def markdown_table(results: dict[str, dict[str, LayoutResult]]) -> str:
@@ -182,7 +352,7 @@ def markdown_table(results: dict[str, dict[str, LayoutResult]]) -> str:
     lines = [
         "Data collected, % of all devices' data (energy used kJ, destination reached %)",
         "",
-        "| method | " + " | ".join(layouts) + " | mean |",
+        "| method | " + " | ".join(layout_heading(x) for x in layouts) + " | mean |",
         "|---|" + "---|" * (len(layouts) + 1),
     ]
     for label, per in results.items():
@@ -195,6 +365,8 @@ def markdown_table(results: dict[str, dict[str, LayoutResult]]) -> str:
             )
         mean = sum(per[layout].means["data_fraction"] for layout in layouts) / len(layouts)
         lines.append(f"| {label} | " + " | ".join(cells) + f" | {100 * mean:.1f} |")
+    if REFERENCE_LABEL in results:
+        lines += ["", reference_table(results)]
     return "\n".join(lines)
 
 
@@ -295,10 +467,13 @@ def write_report(
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as handle:
         writer = csv.writer(handle)
-        writer.writerow(["method", "layout", *METRICS])
+        reference = results.get(REFERENCE_LABEL)
+        extra = ["share_of_reference"] if reference is not None else []
+        writer.writerow(["method", "layout", *METRICS, *extra])
         for label, per in results.items():
             for layout, r in per.items():
-                writer.writerow([label, layout, *(f"{r.means[k]:.6g}" for k in METRICS)])
+                shares = [f"{share_of_reference(r, reference[layout]):.6g}"] if extra else []
+                writer.writerow([label, layout, *(f"{r.means[k]:.6g}" for k in METRICS), *shares])
     payload = results_to_json(results)
     if sweeps:
         payload["planner_sweeps"] = sweeps
@@ -332,26 +507,58 @@ class LayoutProtocol:
     (:class:`uavrl.eval.protocol.EvalProtocol`)."""
 
     def add_arguments(self, parser) -> None:
-        parser.add_argument("--layouts", default="A,B,C,D", help="A,B,C,D[,random]")
+        parser.add_argument(
+            "--layouts",
+            default="A,B,C,D",
+            help="comma-separated: A,B,C,D,random, or the families uniform,clustered,line,"
+            "s-curve,arc,ring (arc and ring are held out of training)",
+        )
         parser.add_argument("--episodes", type=int, default=16, help="episodes per layout")
         parser.add_argument(
             "--sweeps",
             action="store_true",
             help="add the planner's data vs channels and vs devices figure to the report",
         )
+        parser.add_argument(
+            "--reference",
+            default="none",
+            choices=REFERENCES,
+            help="optimised: optimise a flight per evaluation scene (cached) and report every "
+            "method as %% of it",
+        )
+        parser.add_argument(
+            "--reference-generations",
+            type=int,
+            default=120,
+            help="CMA-ES generations of the optimised reference",
+        )
 
     def config_from_args(self, args) -> IoTEvalConfig:
         layouts = tuple(v.strip() for v in args.layouts.split(",") if v.strip())
         return IoTEvalConfig(
-            layouts=layouts, episodes=args.episodes, device=args.device, sweeps=args.sweeps
+            layouts=layouts,
+            episodes=args.episodes,
+            device=args.device,
+            sweeps=args.sweeps,
+            reference=args.reference,
+            reference_generations=args.reference_generations,
         ).validate()
 
+    def __init__(self) -> None:
+        self._references: dict[Any, dict[str, LayoutResult]] = {}
+
     def evaluate(self, policy, config: IoTEvalConfig, progress: bool) -> dict[str, Any]:
-        return {
-            policy.label: evaluate_layouts(
-                policy.policy, policy.env_kwargs, config, policy.label, progress
-            )
-        }
+        """The policy on every layout; with ``reference="optimised"`` also the optimised
+        reference for the policy's task (computed once per task and config, first in the
+        results)."""
+        own = evaluate_layouts(policy.policy, policy.env_kwargs, config, policy.label, progress)
+        if config.reference == "none":
+            return {policy.label: own}
+        kwargs = reference_env_kwargs(policy.env_kwargs)
+        key = (config, json.dumps(kwargs, sort_keys=True, default=str))
+        if key not in self._references:
+            self._references[key] = evaluate_reference(kwargs, config, progress)
+        return {REFERENCE_LABEL: self._references[key], policy.label: own}
 
     def markdown(self, results, config: IoTEvalConfig) -> str:
         return markdown_table(results)
