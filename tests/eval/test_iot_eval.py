@@ -11,8 +11,10 @@ from uavrl.cli import main
 from uavrl.controllers.iot_planner import IoTPlannerPolicy
 from uavrl.core.seeding import evaluation_seed
 from uavrl.eval.iot_collection import (
+    PLANNER_LABEL,
     REFERENCE_LABEL,
     IoTEvalConfig,
+    evaluate_grid,
     evaluate_layouts,
     evaluate_reference,
     evaluation_scenes,
@@ -192,3 +194,36 @@ def test_urban_pursuit_checkpoint_is_refused_for_iot(capsys):
     err = capsys.readouterr().err
     assert "'shipped:ddpg-sensing' was trained on uavrl/UrbanPursuit-v0, not" in err
     assert "uavrl/IoTCollection-v0" in err
+
+
+def test_the_grid_flies_the_planner_and_the_reference_in_every_cell(tmp_path):
+    config = IoTEvalConfig(episodes=2, grid=True, grid_layout="line", grid_devices=(4,),
+                           grid_channels=(1, 2), reference_generations=1)  # fmt: skip
+    grid = evaluate_grid(config, progress=False, cache_dir=tmp_path)
+    assert list(grid) == [(4, 1), (4, 2)]
+    for (n, k), cell in grid.items():
+        reference, planner = cell[REFERENCE_LABEL], cell[PLANNER_LABEL]
+        assert reference.config.num_devices == n and reference.config.num_channels == k
+        assert len(reference.devices) == n
+        # the planner and the reference fly the same scenes
+        assert reference.devices == planner.devices
+    report = write_report({"planner": {"A": grid[(4, 1)][PLANNER_LABEL]}}, tmp_path / "r",
+                          grid=grid, grid_layout="line")  # fmt: skip
+    assert (tmp_path / "r" / "devices_x_channels.png").stat().st_size > 0
+    share = share_of_reference(grid[(4, 2)][PLANNER_LABEL], grid[(4, 2)][REFERENCE_LABEL])
+    assert "| 4 | " in report.read_text() and f"{100 * share:.1f}" in report.read_text()
+    cells = json.loads((tmp_path / "r" / "results.json").read_text())["grid"]["cells"]
+    assert cells[1]["methods"][PLANNER_LABEL]["share_of_reference"] == pytest.approx(share)
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"grid_layout": "hex"}, "unknown grid_layout 'hex'"),
+        ({"grid_devices": ()}, "grid_devices must be a non-empty list"),
+        ({"grid_channels": (0, 2)}, r"grid_channels must be .* in \[1, 32\]"),
+    ],  # fmt: skip
+)
+def test_bad_grid_settings_name_the_field(fields, message):
+    with pytest.raises(ValueError, match=message):
+        IoTEvalConfig(**fields).validate()

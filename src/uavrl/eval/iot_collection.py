@@ -22,7 +22,7 @@ from __future__ import annotations
 import csv
 import json
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -46,7 +46,10 @@ EVALUATION_LAYOUTS = tuple(m.value for m in (*FIXED_LAYOUTS, Layout.RANDOM, *FAM
 """Layouts the protocol evaluates, in the order of their evaluation seeds."""
 HELDOUT_LAYOUTS = frozenset(f.value for f in HELDOUT_FAMILIES)
 REFERENCE_LABEL = "optimised reference"
+PLANNER_LABEL = "planner (TSP + greedy)"
 REFERENCES = ("none", "optimised")
+GRID_DEVICES = (5, 10, 15, 20)
+GRID_CHANNELS = (1, 2, 3, 4, 5)
 METRICS = (
     "data_fraction",
     "data_collected_bits",
@@ -75,6 +78,14 @@ class IoTEvalConfig:
     """none, or optimised: add the optimised reference and every method's % of it."""
     reference_generations: int = 120
     """CMA-ES generations of the optimised reference (fewer: a quicker, weaker reference)."""
+    grid: bool = False
+    """Reports: add the planner against the optimised reference over devices x channels."""
+    grid_layout: str = "uniform"
+    """The layout of the grid's scenes."""
+    grid_devices: tuple[int, ...] = GRID_DEVICES
+    """Device counts N of the grid."""
+    grid_channels: tuple[int, ...] = GRID_CHANNELS
+    """Channel counts K of the grid."""
 
     def validate(self) -> IoTEvalConfig:
         allowed = EVALUATION_LAYOUTS
@@ -89,6 +100,20 @@ class IoTEvalConfig:
             raise ValueError(
                 f"reference_generations must be an integer >= 1, got {self.reference_generations!r}"
             )
+        if self.grid_layout not in allowed:
+            raise ValueError(
+                f"unknown grid_layout {self.grid_layout!r}; allowed: {', '.join(allowed)}"
+            )
+        for name, low, high in (("grid_devices", 1, 256), ("grid_channels", 1, 32)):
+            values = getattr(self, name)
+            if not values or any(
+                isinstance(v, bool) or not isinstance(v, int) or not low <= v <= high
+                for v in values
+            ):
+                raise ValueError(
+                    f"{name} must be a non-empty list of integers in [{low}, {high}], "
+                    f"got {values!r}"
+                )
         if not self.layouts:
             raise ValueError("layouts must not be empty")
         for layout in self.layouts:
@@ -248,6 +273,100 @@ def evaluate_reference(
         }
         out[layout] = result
     return out
+
+
+def evaluate_grid(
+    config: IoTEvalConfig, progress: bool = True, cache_dir: str | Path | None = None
+) -> dict[tuple[int, int], dict[str, LayoutResult]]:
+    """The planner and the optimised reference on ``grid_layout`` for every (N, K) of the
+    grid: ``{(num_devices, num_channels): {label: LayoutResult}}``."""
+    from uavrl.controllers.iot_planner import IoTPlannerPolicy
+
+    layout = config.grid_layout
+    one = replace(config, layouts=(layout,))
+    cells = [(n, k) for n in config.grid_devices for k in config.grid_channels]
+    out = {}
+    for n, k in progress_bar(cells, desc="devices x channels", disable=not progress):
+        kwargs = {"num_devices": n, "num_channels": k}
+        reference = evaluate_reference(kwargs, one, progress, cache_dir)[layout]
+        planner = IoTPlannerPolicy.for_task(kwargs)
+        flown = run_layout(planner, kwargs, layout, config.episodes, config.device)
+        out[(n, k)] = {REFERENCE_LABEL: reference, PLANNER_LABEL: flown}
+    return out
+
+
+def grid_table(grid: dict[tuple[int, int], dict[str, LayoutResult]], layout: str) -> str:
+    """Planner data as % of the reference per (N, K), with the reference's data %."""
+    devices = sorted({n for n, _ in grid})
+    channels = sorted({k for _, k in grid})
+    lines = [
+        f"Planner, % of the optimised reference (reference: % of all data), layout {layout}",
+        "",
+        "| devices N \\ channels K | " + " | ".join(str(k) for k in channels) + " |",
+        "|---|" + "---|" * len(channels),
+    ]
+    for n in devices:
+        cells = []
+        for k in channels:
+            cell = grid[(n, k)]
+            share = share_of_reference(cell[PLANNER_LABEL], cell[REFERENCE_LABEL])
+            data = cell[REFERENCE_LABEL].means["data_fraction"]
+            cells.append(f"{100 * share:.1f} ({100 * data:.1f})")
+        lines.append(f"| {n} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def grid_to_json(grid: dict[tuple[int, int], dict[str, LayoutResult]]) -> list[dict[str, Any]]:
+    """One entry per cell: N, K, and per method its means and share of the reference."""
+    return [
+        {
+            "num_devices": n,
+            "num_channels": k,
+            "methods": {
+                label: {
+                    **r.means,
+                    "share_of_reference": share_of_reference(r, cell[REFERENCE_LABEL]),
+                }
+                for label, r in cell.items()
+            },
+        }
+        for (n, k), cell in grid.items()
+    ]
+
+
+def _grid_plot(grid, layout: str, file: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    devices = sorted({n for n, _ in grid})
+    channels = sorted({k for _, k in grid})
+    share = [[100 * share_of_reference(grid[(n, k)][PLANNER_LABEL], grid[(n, k)][REFERENCE_LABEL])
+              for k in channels] for n in devices]  # fmt: skip
+    data = [[100 * grid[(n, k)][REFERENCE_LABEL].means["data_fraction"] for k in channels]
+            for n in devices]  # fmt: skip
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for ax, values, title in (
+        (axes[0], share, "planner, % of the optimised reference"),
+        (axes[1], data, "optimised reference, % of all data"),
+    ):
+        image = ax.imshow(values, origin="lower", cmap="viridis", vmin=0, vmax=100,
+                          aspect="auto")  # fmt: skip
+        for i, row in enumerate(values):
+            for j, value in enumerate(row):
+                ax.text(j, i, f"{value:.0f}", ha="center", va="center",
+                        color="w" if value < 60 else "k", fontsize=9)  # fmt: skip
+        ax.set_xticks(range(len(channels)), [str(k) for k in channels])
+        ax.set_yticks(range(len(devices)), [str(n) for n in devices])
+        ax.set_xlabel("channels K")
+        ax.set_ylabel("devices N")
+        ax.set_title(title, fontsize=10)
+        fig.colorbar(image, ax=ax, shrink=0.85)
+    fig.suptitle(f"IoTCollection-v0, layout {layout}: devices x channels")
+    fig.tight_layout()
+    fig.savefig(file, dpi=120)
+    plt.close(fig)
 
 
 def share_of_reference(method: LayoutResult, reference: LayoutResult) -> float:
@@ -460,9 +579,12 @@ def write_report(
     results: dict[str, dict[str, LayoutResult]],
     out_dir: str | Path,
     sweeps: dict[str, dict[int, float]] | None = None,
+    grid: dict[tuple[int, int], dict[str, LayoutResult]] | None = None,
+    grid_layout: str = "uniform",
 ) -> Path:
     """report.md, results.csv, results.json, data_per_layout.png, flight_paths.png (and
-    planner_sweeps.png with ``sweeps``) in ``out_dir``; returns the report path."""
+    planner_sweeps.png with ``sweeps``, devices_x_channels.png with ``grid``) in ``out_dir``;
+    returns the report path."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as handle:
@@ -477,6 +599,8 @@ def write_report(
     payload = results_to_json(results)
     if sweeps:
         payload["planner_sweeps"] = sweeps
+    if grid:
+        payload["grid"] = {"layout": grid_layout, "cells": grid_to_json(grid)}
     write_json(out / "results.json", payload)
     _bar_chart(results, out / "data_per_layout.png")
     _paths(results, out / "flight_paths.png")
@@ -485,6 +609,10 @@ def write_report(
     if sweeps:
         _sweep_plot(sweeps, out / "planner_sweeps.png")
         text += ["", "![planner sweeps](planner_sweeps.png)"]
+    if grid:
+        _grid_plot(grid, grid_layout, out / "devices_x_channels.png")
+        text += ["", grid_table(grid, grid_layout), "",
+                 "![devices x channels](devices_x_channels.png)"]  # fmt: skip
     (out / "report.md").write_text("\n".join(text) + "\n")
     return out / "report.md"
 
@@ -500,6 +628,13 @@ def planner_sweeps(layouts: tuple[str, ...], episodes: int, device: str = "cpu")
         "num_channels": sweep(factory, "num_channels", (1, 2, 3, 4, 5), layouts, episodes, device),
         "num_devices": sweep(factory, "num_devices", (5, 10, 15, 20), layouts, episodes, device),
     }
+
+
+def _integers(text: str, flag: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"{flag} must be comma-separated integers, got {text!r}") from None
 
 
 class LayoutProtocol:
@@ -532,6 +667,19 @@ class LayoutProtocol:
             default=120,
             help="CMA-ES generations of the optimised reference",
         )
+        parser.add_argument(
+            "--grid",
+            action="store_true",
+            help="add the planner against the optimised reference over devices x channels "
+            "(a heat map; one reference per cell, cached)",
+        )
+        parser.add_argument("--grid-layout", default="uniform", help="layout of the grid")
+        parser.add_argument(
+            "--grid-devices", default="5,10,15,20", help="device counts N of the grid"
+        )
+        parser.add_argument(
+            "--grid-channels", default="1,2,3,4,5", help="channel counts K of the grid"
+        )
 
     def config_from_args(self, args) -> IoTEvalConfig:
         layouts = tuple(v.strip() for v in args.layouts.split(",") if v.strip())
@@ -542,6 +690,10 @@ class LayoutProtocol:
             sweeps=args.sweeps,
             reference=args.reference,
             reference_generations=args.reference_generations,
+            grid=args.grid,
+            grid_layout=args.grid_layout,
+            grid_devices=_integers(args.grid_devices, "--grid-devices"),
+            grid_channels=_integers(args.grid_channels, "--grid-channels"),
         ).validate()
 
     def __init__(self) -> None:
@@ -570,7 +722,8 @@ class LayoutProtocol:
         sweeps = None
         if config.sweeps:
             sweeps = planner_sweeps(config.layouts, config.episodes, config.device)
-        return write_report(results, out_dir, sweeps)
+        grid = evaluate_grid(config) if config.grid else None
+        return write_report(results, out_dir, sweeps, grid, config.grid_layout)
 
     def demo(self, options) -> Path:
         """The planner and the shipped hybrid policies on layouts A-D."""

@@ -518,7 +518,8 @@ class IoTCollectionTask(ViewerTask):
             "destination": list(cfg.destination),
             "destination_radius": cfg.destination_radius,
             "max_link_distance": cfg.max_link_distance,
-            "layout": env.episode_layout(row).value,
+            # a given scene (reset option) has no layout name
+            "layout": getattr(env.episode_layout(row), "value", "scene"),
             "devices": env.device_position[row].tolist(),
             "data_bits": env.initial_data[row].tolist(),
         }
