@@ -192,3 +192,83 @@ def test_a_bad_scene_is_refused_naming_the_field(scene, message):
     env = IoTCollectionEnv(num_envs=2, num_devices=3)
     with pytest.raises(ValueError, match=message):
         env.reset(seed=0, options={"scene": scene})
+
+
+# --------------------------------------------------------------------------- variable counts
+def test_device_counts_are_drawn_per_episode_and_absent_slots_hold_nothing():
+    env = IoTCollectionEnv(num_envs=64, num_devices=12, min_devices=5, layout="families")
+    obs, _ = env.reset(seed=2)
+    counts = env.present.sum(dim=1)
+    assert int(counts.min()) >= 5 and int(counts.max()) <= 12 and len(set(counts.tolist())) > 3
+    # the present devices are the first slots; absent ones have no data and no link
+    assert torch.equal(env.present, torch.arange(12)[None, :] < counts[:, None])
+    assert bool((env.initial_data[~env.present] == 0).all())
+    assert bool((env.initial_data[env.present] >= 80e6).all())
+    for _ in range(30):
+        action = {"path": torch.zeros(64, 2), "allocation": torch.full((64, 3), 12)}
+        obs, _, _, _, info = env.step(action)
+        assert bool((env.rates[~env.present] == 0).all())
+    assert obs.shape == (64, 9 + 6 * 12) and env.single_observation_space.contains(obs[0].numpy())
+
+
+def test_a_ring_is_spread_over_the_devices_that_exist():
+    env = IoTCollectionEnv(num_envs=32, num_devices=12, min_devices=4, layout="ring",
+                           layout_jitter=0.0)  # fmt: skip
+    env.reset(seed=4)
+    for row in range(32):
+        n = int(env.present[row].sum())
+        xy = env.device_position[row, :n, :2].double()
+        centre = xy.mean(dim=0)
+        angle = torch.atan2(*(xy - centre).T.flip(0)).sort().values
+        gaps = torch.diff(angle)
+        assert torch.allclose(gaps, torch.full_like(gaps, 2 * math.pi / n), atol=1e-4)
+
+
+def test_channels_beyond_the_usable_count_carry_nothing():
+    kwargs = {"num_devices": 4, "num_channels": 4, "min_channels": 1, "layout": "A"}
+    env = IoTCollectionEnv(num_envs=16, **kwargs)
+    env.reset(seed=9)
+    usable = env.usable_channels.clone()
+    assert int(usable.min()) >= 1 and int(usable.max()) <= 4 and len(set(usable.tolist())) > 1
+    idle = IoTCollectionEnv(num_envs=16, **kwargs)
+    idle.reset(seed=9)
+    all_four = torch.tensor([[0, 1, 2, 3]] * 16)
+    only_usable = torch.where(torch.arange(4)[None, :] < usable[:, None], all_four, 4)
+    for _ in range(20):  # the straight flight arrives after about 36 steps
+        env.step({"path": torch.zeros(16, 2), "allocation": all_four})
+        idle.step({"path": torch.zeros(16, 2), "allocation": only_usable})
+    assert torch.equal(env.remaining_data, idle.remaining_data)
+    assert bool((env.remaining_data < env.initial_data).any())  # it did collect
+
+
+def test_the_count_layout_is_named_by_split_observation():
+    from uavrl.tasks.iot_collection import split_observation
+
+    env = IoTCollectionEnv(num_envs=8, num_devices=6, min_devices=2, num_channels=4,
+                           min_channels=2)  # fmt: skip
+    obs, _ = env.reset(seed=1)
+    parts = split_observation(obs, 6)
+    assert torch.equal(parts.present, env.present)
+    assert torch.allclose(parts.usable_channels, env.usable_channels.float() / 4)
+    assert torch.equal(parts.available, (env.rates > 0) & (env.remaining_data > 0))
+    plain = IoTCollectionEnv(num_envs=2, num_devices=6).reset(seed=1)[0]
+    assert split_observation(plain, 6).present is None
+    fixed = IoTCollectionEnv(num_envs=2, num_devices=6, count_features=True).reset(seed=1)[0]
+    assert bool(split_observation(fixed, 6).present.all())
+
+
+def test_the_planner_flies_variable_counts_and_never_tours_an_absent_slot():
+    from uavrl.controllers.iot_planner import IoTPlannerPolicy
+    from uavrl.eval.iot_collection import run_layout
+
+    kwargs = {"num_devices": 12, "min_devices": 5, "num_channels": 4, "min_channels": 1}
+    result = run_layout(IoTPlannerPolicy.for_task(kwargs), kwargs, "uniform", 16)
+    assert result.means["reached_destination"] == 1.0
+    assert result.means["data_fraction"] > 0.6
+    assert result.means["speed_violations"] == 0.0
+
+
+@pytest.mark.parametrize(("field", "value"), [("min_devices", 11), ("min_channels", 4)])
+def test_a_minimum_count_above_the_slots_is_refused(field, value):
+    with pytest.raises(ValueError, match=field):
+        IoTCollectionEnv(num_envs=1, num_devices=10, num_channels=3, **{field: value})

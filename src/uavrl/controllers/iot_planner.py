@@ -248,6 +248,8 @@ class IoTPlannerPolicy:
         # Remember each device's remaining data as last reported over its link (the task may
         # show it only while linked); unknown devices count as full.
         known[fresh] = 1.0
+        if parts.present is not None:  # absent device slots (count layout) hold nothing
+            known = torch.where(parts.present, known, 0.0)
         known = torch.where(parts.rate > 0, parts.remaining, known)
         if bool(fresh.any()):
             self._plan(known, parts, fresh.nonzero().squeeze(-1), order)

@@ -52,6 +52,14 @@ observation slice     size   meaning (scale)
 ``[8+4D:8+5D]``       D      availability mask: 1 if the device has data left and a link
 ====================  =====  ======================================================
 
+Count layout (``count_features=True``, or whenever ``min_devices`` or ``min_channels`` is set:
+each episode then draws how many of the ``D`` device slots hold a device and how many of the
+``K`` channels are usable), ``9 + 6 D`` wide: the table above up to ``[8+4D]``, then
+``[8+4D:8+5D]`` present (1 if the slot holds a device this episode), ``[8+5D]`` usable channels
+/ K, and ``[9+5D:9+6D]`` the availability mask, still last. Absent slots have no data, no link,
+and sit at the start corner; allocations on channels beyond the usable count carry nothing.
+This is the observation of policies meant for any device and channel count.
+
 Partial observability (``data_visibility``, default ``linked``): a device reports how much
 data it still holds only over its link, so out of link range its remaining data reads 0 (the
 UAV knows every device's position from mission planning). What was collected from a device
@@ -217,6 +225,16 @@ class IoTCollectionConfig:
     """Ground devices D (>= 1)."""
     num_channels: Annotated[int, Range(1, 32)] = 3
     """Radio channels K (>= 1)."""
+    min_devices: Annotated[int, Range(0, 256)] = 0
+    """0: every episode has num_devices devices. Else each episode draws its device count
+    uniformly in [min_devices, num_devices]; the other slots are absent (no data, never
+    available, marked in the count features)."""
+    min_channels: Annotated[int, Range(0, 32)] = 0
+    """0: every episode has num_channels channels. Else each episode draws its usable channel
+    count uniformly in [min_channels, num_channels]; allocations on the others carry nothing."""
+    count_features: bool = False
+    """Observe which device slots are present and how many channels are usable (the count
+    layout of the observation, 9 + 6 D wide); on whenever min_devices or min_channels is set."""
     layout: Layout = Layout.MIXED
     """Device layout: A, B, C, D, random, mixed (one of A-D per episode), a procedural family
     (uniform, clustered, line, s-curve, arc, ring; :mod:`uavrl.tasks.iot_layouts`), families
@@ -327,10 +345,22 @@ class IoTCollectionConfig:
                 f"energy_reserve ({self.energy_reserve}) must be below initial_energy "
                 f"({self.initial_energy})"
             )
+        for name, slots in (("min_devices", "num_devices"), ("min_channels", "num_channels")):
+            if getattr(self, name) > getattr(self, slots):
+                raise ValueError(
+                    f"{name} ({getattr(self, name)}) must be <= {slots} ({getattr(self, slots)})"
+                )
         return self
 
     @property
+    def counts_observed(self) -> bool:
+        """Whether the observation has the count layout (present devices, usable channels)."""
+        return self.count_features or self.min_devices > 0 or self.min_channels > 0
+
+    @property
     def obs_dim(self) -> int:
+        if self.counts_observed:
+            return 9 + 6 * self.num_devices
         return 8 + 5 * self.num_devices
 
     @property
@@ -399,15 +429,35 @@ class IoTObservation:
     remaining: torch.Tensor
     rate: torch.Tensor
     available: torch.Tensor
+    present: torch.Tensor | None = None
+    """(N, D) bool: the device slot holds a device this episode (count layout only)."""
+    usable_channels: torch.Tensor | None = None
+    """(N,) fraction of the K channels usable this episode (count layout only)."""
 
 
 def split_observation(obs: torch.Tensor, num_devices: int) -> IoTObservation:
-    """Name the parts of a batched observation ``(N, 8 + 5 D)``."""
+    """Name the parts of a batched observation ``(N, 8 + 5 D)``, or of the count layout
+    ``(N, 9 + 6 D)`` (told apart by the width; ``present`` and ``usable_channels`` are then
+    filled in)."""
     d = num_devices
-    if obs.dim() != 2 or obs.shape[1] != 8 + 5 * d:
+    if obs.dim() != 2 or obs.shape[1] not in (8 + 5 * d, 9 + 6 * d):
         raise ValueError(
-            f"an IoTCollection observation with {d} devices is (N, {8 + 5 * d}), "
-            f"got {tuple(obs.shape)}"
+            f"an IoTCollection observation with {d} devices is (N, {8 + 5 * d}), or (N, "
+            f"{9 + 6 * d}) with count features, got {tuple(obs.shape)}"
+        )
+    if obs.shape[1] == 9 + 6 * d:
+        return IoTObservation(
+            position=obs[:, 0:2],
+            velocity=obs[:, 2:4],
+            to_destination=obs[:, 4:6],
+            energy=obs[:, 6],
+            time_left=obs[:, 7],
+            device_offset=obs[:, 8 : 8 + 2 * d].reshape(-1, d, 2),
+            remaining=obs[:, 8 + 2 * d : 8 + 3 * d],
+            rate=obs[:, 8 + 3 * d : 8 + 4 * d],
+            available=obs[:, 9 + 5 * d :] > 0.5,
+            present=obs[:, 8 + 4 * d : 8 + 5 * d] > 0.5,
+            usable_channels=obs[:, 8 + 5 * d],
         )
     return IoTObservation(
         position=obs[:, 0:2],
@@ -460,7 +510,7 @@ class IoTCollectionEnv(BatchedEnv):
                 np.full(2, -pos_hi),
                 [-1.0, 0.0],
                 np.full(2 * n_dev, -pos_hi),
-                np.zeros(3 * n_dev),
+                np.zeros((4 if cfg.counts_observed else 3) * n_dev + int(cfg.counts_observed)),
             ]
         ).astype(np.float32)
         # Slowing down returns kinetic energy (the Zeng-Zhang model), so the energy can rise
@@ -475,6 +525,7 @@ class IoTCollectionEnv(BatchedEnv):
                 np.full(2 * n_dev, pos_hi),
                 np.ones(n_dev),
                 np.full(n_dev, 2.0),
+                np.ones(n_dev + 1 if cfg.counts_observed else 0),  # present, usable channels
                 np.ones(n_dev),
             ]
         ).astype(np.float32)
@@ -521,12 +572,17 @@ class IoTCollectionEnv(BatchedEnv):
         self.step_overspeed = torch.zeros(n, dtype=torch.bool, device=dev)
         self.step_overaccel = torch.zeros(n, dtype=torch.bool, device=dev)
         self.allocation = torch.full((n, k), -1, dtype=torch.long, device=dev)
+        #: (n, D) bool: the slot holds a device this episode (all True without min_devices).
+        self.present = torch.ones(n, n_dev, dtype=torch.bool, device=dev)
+        #: (n,) usable channels this episode (num_channels without min_channels).
+        self.usable_channels = torch.full((n,), k, dtype=torch.long, device=dev)
         self._nominal = {
             layout: torch.tensor(
                 nominal_layout(layout, n_dev, cfg.region_size), dtype=torch.float32, device=dev
             )
             for layout in FIXED_LAYOUTS
         }
+        self._nominal_counts: dict[tuple[Layout, int], torch.Tensor] = {}
         #: Rate directly below the UAV: the observation's rate scale (bit/s).
         self.rate_scale = float(
             achievable_rate(
@@ -642,26 +698,51 @@ class IoTCollectionEnv(BatchedEnv):
             return
         n_dev, size = cfg.num_devices, cfg.region_size
         if self.scene is not None:
+            self.present[rows] = True
+            self.usable_channels[rows] = cfg.num_channels
             self._place_devices(rows, self.scene.positions[rows], -2)
             self.initial_data[rows] = self.scene.data_bits[rows]
             self.remaining_data[rows] = self.scene.data_bits[rows]
             self._reset_flight(rows)
             return
-        if self.layout in FAMILY_LAYOUTS or self.layout in FAMILY_MIXES:
-            xy, which = self._draw_families(m)
+        if cfg.min_devices > 0:
+            counts = torch.randint(cfg.min_devices, n_dev + 1, (m,), generator=gen, device=dev)
         else:
-            xy, which = self._draw_line_layouts(m)
+            counts = torch.full((m,), n_dev, dtype=torch.long, device=dev)
+        if cfg.min_channels > 0:
+            channels = torch.randint(
+                cfg.min_channels, cfg.num_channels + 1, (m,), generator=gen, device=dev
+            )
+            self.usable_channels[rows] = channels
+        present = torch.arange(n_dev, device=dev)[None, :] < counts[:, None]
+        self.present[rows] = present
+        xy = torch.zeros(m, n_dev, 2, device=dev)
+        which = torch.zeros(m, dtype=torch.long, device=dev)
+        # one draw per device count present in the batch (in increasing order: reproducible),
+        # so a family's shape is spread over the devices that exist
+        for count in torch.unique(counts).tolist():
+            group = (counts == count).nonzero().squeeze(-1)
+            if self.layout in FAMILY_LAYOUTS or self.layout in FAMILY_MIXES:
+                drawn, kind = self._draw_families(group.numel(), count)
+            else:
+                drawn, kind = self._draw_line_layouts(group.numel(), count)
+            xy[group, :count] = drawn
+            which[group] = kind
+        # absent slots sit at the start corner (never available, no data)
+        xy = torch.where(present[..., None], xy, self.start_xy)
         jitter = cfg.layout_jitter * torch.randn(m, n_dev, 2, generator=gen, device=dev)
+        jitter = torch.where(present[..., None], jitter, 0.0)
         self._place_devices(rows, (xy + jitter).clamp(0.0, size), which)
         volume = cfg.data_volume_min + (cfg.data_volume_max - cfg.data_volume_min) * torch.rand(
             m, n_dev, generator=gen, device=dev, dtype=torch.float64
         )
+        volume = torch.where(present, volume, 0.0)
         self.initial_data[rows] = volume
         self.remaining_data[rows] = volume
         self._reset_flight(rows)
 
-    def _draw_line_layouts(self, m: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """A-D, random or mixed: positions (m, D, 2) m before jitter and the layout index
+    def _draw_line_layouts(self, m: int, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """A-D, random or mixed: positions (m, count, 2) m before jitter and the layout index
         (0-3 = A-D, -1 = random). The random draws keep their order of earlier releases, so
         seeds give the same scenes as before the families existed."""
         cfg, gen, dev = self.config, self.generator, self.device
@@ -671,21 +752,33 @@ class IoTCollectionEnv(BatchedEnv):
             which = torch.full((m,), -1, dtype=torch.long, device=dev)
         else:
             which = torch.full((m,), FIXED_LAYOUTS.index(self.layout), device=dev)
-        nominal = torch.stack([self._nominal[layout] for layout in FIXED_LAYOUTS])  # (4, D, 2)
-        uniform = 0.05 + 0.9 * torch.rand(m, cfg.num_devices, 2, generator=gen, device=dev)
+        nominal = torch.stack([self._nominal_for(layout, count) for layout in FIXED_LAYOUTS])
+        uniform = 0.05 + 0.9 * torch.rand(m, count, 2, generator=gen, device=dev)
         uniform = uniform * cfg.region_size
         xy = torch.where((which >= 0)[:, None, None], nominal[which.clamp_min(0)], uniform)
         return xy, which
 
-    def _draw_families(self, m: int) -> tuple[torch.Tensor, torch.Tensor]:
-        """A procedural family, or a mix of them one per episode: positions (m, D, 2) m before
-        jitter and the layout index (4 + index in FAMILY_LAYOUTS)."""
+    def _nominal_for(self, layout: Layout, count: int) -> torch.Tensor:
+        """Nominal positions (count, 2) m of a fixed layout with ``count`` devices."""
+        if count == self.config.num_devices:
+            return self._nominal[layout]
+        key = (layout, count)
+        if key not in self._nominal_counts:
+            nominal = nominal_layout(layout, count, self.config.region_size)
+            self._nominal_counts[key] = torch.tensor(
+                nominal, dtype=torch.float32, device=self.device
+            )
+        return self._nominal_counts[key]
+
+    def _draw_families(self, m: int, count: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """A procedural family, or a mix of them one per episode: positions (m, count, 2) m
+        before jitter and the layout index (4 + index in FAMILY_LAYOUTS)."""
         cfg, gen, dev = self.config, self.generator, self.device
         kinds = FAMILY_MIXES.get(self.layout, (self.layout,))
         pick = torch.randint(0, len(kinds), (m,), generator=gen, device=dev)
-        xy = torch.zeros(m, cfg.num_devices, 2, device=dev)
+        xy = torch.zeros(m, count, 2, device=dev)
         for i, kind in enumerate(kinds):
-            drawn = sample_family(Family(kind.value), m, cfg.num_devices, cfg.region_size, gen, dev)
+            drawn = sample_family(Family(kind.value), m, count, cfg.region_size, gen, dev)
             xy = torch.where((pick == i)[:, None, None], drawn, xy)
         index = torch.tensor([FAMILY_LAYOUTS.index(k) for k in kinds], device=dev)
         return xy, index[pick] + len(FIXED_LAYOUTS)
@@ -717,7 +810,8 @@ class IoTCollectionEnv(BatchedEnv):
         devices = self.device_position[rows]
         rate = achievable_rate(uav_position, devices, self.config.radio)
         dist = (uav_position[:, None, :] - devices).norm(dim=-1)
-        return torch.where(dist <= self.config.max_link_distance, rate, torch.zeros_like(rate))
+        linked = (dist <= self.config.max_link_distance) & self.present[rows]
+        return torch.where(linked, rate, torch.zeros_like(rate))
 
     # ------------------------------------------------------------------ step
     def _advance(self, action: Any) -> None:
@@ -730,7 +824,13 @@ class IoTCollectionEnv(BatchedEnv):
         else:
             path, allocation = action["path"], action["allocation"]
         # Both are feasible already: validate_action resolved the agent's, and the greedy
-        # allocation gives each device at most one channel by construction.
+        # allocation gives each device at most one channel by construction. Channels beyond
+        # the episode's usable count carry nothing.
+        if cfg.min_channels > 0:
+            usable = (
+                torch.arange(cfg.num_channels, device=self.device) < self.usable_channels[:, None]
+            )
+            allocation = torch.where(usable, allocation, -1)
         self.allocation = allocation
 
         # path command: along / right of the velocity, times the airframe's max acceleration
@@ -801,7 +901,9 @@ class IoTCollectionEnv(BatchedEnv):
             "speed_violations": self.speed_violations.clone(),
             "acceleration_violations": self.acceleration_violations.clone(),
             "below_reserve": self.below_reserve.float(),
-            "devices_done": (self.remaining_data <= 0).sum(dim=-1).float(),
+            "devices_done": ((self.remaining_data <= 0) & self.present).sum(dim=-1).float(),
+            "num_devices": self.present.sum(dim=-1).float(),
+            "num_channels": self.usable_channels.float(),
         }
         return StepOutcome(reward, arrived | failed, cost, metrics)
 
@@ -811,11 +913,17 @@ class IoTCollectionEnv(BatchedEnv):
         size = cfg.region_size
         xy = self.state.position[:, :2]
         rel = (self.device_position[..., :2] - xy[:, None, :]) / size
-        remaining = (self.remaining_data / self.initial_data).float()
+        remaining = (self.remaining_data / self.initial_data.clamp_min(1.0)).float()
         linked = self.rates > 0
         if cfg.data_visibility is DataVisibility.LINKED:
             remaining = torch.where(linked, remaining, 0.0)
         available = linked & (self.remaining_data > 0)
+        counts = []
+        if cfg.counts_observed:
+            counts = [
+                self.present.float(),
+                (self.usable_channels.float() / cfg.num_channels)[:, None],
+            ]
         return torch.cat(
             [
                 xy / size,
@@ -826,6 +934,7 @@ class IoTCollectionEnv(BatchedEnv):
                 rel.reshape(self.num_envs, -1),
                 remaining,
                 self.rates / self.rate_scale,
+                *counts,
                 available.float(),
             ],
             dim=-1,
