@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import shutil
 
 import pytest
 import torch
@@ -14,6 +15,7 @@ import uavrl.sensors.raycast as raycast_module
 from uavrl.sensors.raycast import (
     HitKind,
     RaycastResult,
+    compiled_raycast_hv,
     point_box_distance,
     ray_directions,
     raycast,
@@ -513,6 +515,11 @@ def _shared_scene_args(sc):
     )
 
 
+def _column_eager(*args):
+    """:func:`raycast_hv` through the form :func:`compiled_raycast_hv` compiles, not compiled."""
+    return raycast_module._checked_hv(raycast_module._column_numeric, True, *args)
+
+
 @settings(max_examples=300, deadline=None)
 @given(scene(), st.lists(direction(), min_size=1, max_size=6))
 @pytest.mark.slow
@@ -522,6 +529,10 @@ def test_shared_direction_paths_equal_per_env_path_and_reference(sc, dirs):
     d = torch.tensor(dirs, dtype=torch.float32)
     ground = sc["ground"]
     per_env = raycast(o, d.expand(n, -1, -1), bmin, bmax, act, max_range, amin, amax, ground)
+    hv = raycast_hv(o, d, bmin, bmax, act, max_range, amin, amax, ground)
+    column = _column_eager(o, d, bmin, bmax, act, max_range, amin, amax, ground)
+    # the compiler's form, run eagerly: the same products, so the same bits
+    assert torch.equal(column.distance, hv.distance) and torch.equal(column.kind, hv.kind)
     for fn, grouped_from in ((raycast, None), (raycast_hv, 0), (raycast_hv, 1 << 30)):
         before = raycast_module._GROUPED_MIN_ELEMENTS
         if grouped_from is not None:  # raycast_hv with and without grouping the rays
@@ -597,3 +608,151 @@ def test_raycast_hv_keeps_ray_order_and_rejects_per_env_directions():
     # an in-place change of the directions is seen (the cached plan is per tensor version)
     dirs[2] = torch.tensor([-1.0, 0.0, 0.0])
     assert raycast_hv(o, dirs, bmin, bmax, act, 100.0).kind[0, 2] == HitKind.NONE
+
+
+# --------------------------------------------------------------------------------------------
+# The column form of compiled_raycast_hv (elementwise slab tests per ray group, fused with the
+# min over the boxes) against the slab form (raycast_hv, eager) and the scalar reference.
+# --------------------------------------------------------------------------------------------
+
+EDGE_DIRECTIONS = torch.cat(
+    [
+        ray_directions(16)[:9],  # north (x only), oblique, east (y only), ..., south
+        torch.tensor(
+            [
+                [0.0, 0.0, 0.0],  # zero direction: a hit at 0 from inside a box, else none
+                [0.6, 0.0, 0.8],  # general rays, x-z and 3-D
+                [0.48, 0.6, -0.64],
+                [1.0, 1e-40, 0.0],  # subnormal y: parallel to y, like north
+                [-0.0, 1.0, -0.0],  # signed zeros
+            ]
+        ),
+        ray_directions(16)[9:],  # the rest of the fan, then up and down
+    ]
+)
+
+
+def _edge_scene():
+    """48 envs x 8 buildings on the ground (NED metres), with rows placed on the edge cases:
+    origins inside a box, on a face, on a vertical edge (grazing), along a face (a ray parallel
+    to it), in front of an inactive box, above every roof (nothing in range), on the ground, on
+    a roof and outside the arena."""
+    g = torch.Generator().manual_seed(5)
+    n, b = 48, 8
+    center = torch.rand(n, b, 2, generator=g) * 60 - 30
+    half = torch.rand(n, b, 2, generator=g) * 5 + 1
+    height = torch.rand(n, b, 1, generator=g) * 20 + 5
+    box_min = torch.cat([center - half, -height], dim=-1)
+    box_max = torch.cat([center + half, torch.zeros(n, b, 1)], dim=-1)
+    active = torch.rand(n, b, generator=g) < 0.8
+    active[:, :3] = True
+    origins = torch.cat(
+        [torch.rand(n, 2, generator=g) * 60 - 30, -torch.rand(n, 1, generator=g) * 30], -1
+    )
+    mid = 0.5 * (box_min + box_max)
+    origins[0:4] = mid[0:4, 0]  # inside box 0
+    origins[4:6] = mid[4:6, 1]
+    origins[4:6, 0] = box_min[4:6, 1, 0]  # on box 1's south face
+    origins[6:8] = mid[6:8, 1]
+    origins[6:8, :2] = box_min[6:8, 1, :2]  # on box 1's south-west vertical edge
+    for rows in (slice(8, 10), slice(10, 12)):  # along box 2's east face, 5 m south of it
+        origins[rows] = mid[rows, 2]
+        origins[rows, 0] = box_min[rows, 2, 0] - 5.0
+        origins[rows, 1] = box_max[rows, 2, 1]
+    active[10:12, 2] = False  # ... and there the box is inactive
+    origins[12:14, 2] = -40.0  # above every roof: the fan sees nothing within range
+    origins[14:16, 2] = 0.0  # on the ground
+    origins[16:18, 0] = 500.0  # outside the arena
+    origins[18:20] = mid[18:20, 0]
+    origins[18:20, 2] = box_min[18:20, 0, 2]  # on box 0's roof
+    arena = (torch.tensor([-60.0, -60.0, -45.0]), torch.tensor([60.0, 60.0, 0.0]))
+    return origins, box_min, box_max, active, arena
+
+
+def _assert_matches_reference(res, origins, dirs, box_min, box_max, active, max_range, arena):
+    """Within float32 rounding of the scalar reference (which divides in float64), skipping
+    grazing rays where rounding may flip hit and miss. Tolerance: t = (corner - origin) *
+    (1 / d) rounds |corner - origin| < 128 m to half an ulp (3.8e-6 m), scaled by |1 / d| <=
+    2.7 for these rays (1e-5 m), and then two products with relative error 6e-8 each at t <= 40
+    m (5e-6 m): 1.5e-5 m, so 2e-5."""
+    n = origins.shape[0]
+    dist, kind, cmp_kind, ambiguous = reference_raycast(
+        origins, dirs.expand(n, -1, -1), box_min, box_max, active, max_range, arena, True
+    )
+    got_d, got_k = res.distance.tolist(), res.kind.tolist()
+    checked = 0
+    for i, j in itertools.product(range(n), range(dirs.shape[0])):
+        if ambiguous[i][j]:
+            continue
+        checked += 1
+        assert got_d[i][j] == pytest.approx(dist[i][j], abs=2e-5), (i, j)
+        if cmp_kind[i][j]:
+            assert got_k[i][j] == kind[i][j], (i, j)
+    assert checked > 0.9 * n * dirs.shape[0]
+
+
+def _check_edge_cases(res):
+    """What the edge rows of :func:`_edge_scene` must read with :data:`EDGE_DIRECTIONS` and
+    a 30 m range (hand-checkable)."""
+    d, k = res.distance, res.kind
+    zero_dir = 9  # index of the zero direction in EDGE_DIRECTIONS
+    building, ground, boundary = int(HitKind.BUILDING), int(HitKind.GROUND), int(HitKind.BOUNDARY)
+    assert torch.equal(d[0:4], torch.zeros(4, d.shape[1]))  # inside a box
+    assert (k[0:4] == building).all()
+    assert (d[4:8] == 0).all() and (k[4:8] == building).all()  # on a face or an edge (closed)
+    assert d[8:10, 0].tolist() == [5.0, 5.0] and (k[8:10, 0] == building).all()  # along a face
+    assert (d[10:12, 0] > 5.0).all()  # the same with the box inactive
+    assert (k[12:14, :zero_dir] == int(HitKind.NONE)).all()  # nothing within range
+    assert (d[12:14, :zero_dir] == 30.0).all()
+    assert (d[14:16] == 0).all() and (k[14:16] == ground).all()
+    assert (d[16:18] == 0).all() and (k[16:18] == boundary).all()
+    assert (d[18:20] == 0).all() and (k[18:20] == building).all()  # on a roof
+    # the zero direction sees a box only from inside it (or from the ground, or outside)
+    origins, box_min, box_max, active, _ = _edge_scene()
+    inside = (point_box_distance(origins, box_min, box_max, active) == 0).any(dim=-1)
+    assert inside[:4].all() and (inside[20:] == (k[20:, zero_dir] == building)).all()
+    assert (k[20:, zero_dir][~inside[20:]] == int(HitKind.NONE)).all()
+
+
+def test_column_form_equals_slab_form_on_edge_cases():
+    origins, box_min, box_max, active, arena = _edge_scene()
+    args = (origins, EDGE_DIRECTIONS, box_min, box_max, active, 30.0, *arena)
+    slab = raycast_hv(*args)
+    column = _column_eager(*args)
+    assert torch.equal(column.distance, slab.distance) and torch.equal(column.kind, slab.kind)
+    _check_edge_cases(column)
+    _assert_matches_reference(
+        column, origins, EDGE_DIRECTIONS, box_min, box_max, active, 30.0, arena
+    )
+    # no boxes: ground and arena only
+    none = _column_eager(origins, EDGE_DIRECTIONS, box_min[:, :0], box_max[:, :0],
+                         active[:, :0], 30.0, *arena)  # fmt: skip
+    ref = raycast_hv(origins, EDGE_DIRECTIONS, box_min[:, :0], box_max[:, :0],
+                     active[:, :0], 30.0, *arena)  # fmt: skip
+    assert torch.equal(none.distance, ref.distance) and torch.equal(none.kind, ref.kind)
+
+
+@pytest.mark.skipif(shutil.which("g++") is None, reason="torch.compile on CPU needs g++")
+def test_compiled_raycast_hv_equals_eager_bit_for_bit():
+    """The compiled column form against eager raycast_hv (the slab form), exactly: both take
+    the same products and minima, and inductor contracts no multiply-add here. One compile
+    (a few seconds with a warm inductor cache)."""
+    origins, box_min, box_max, active, arena = _edge_scene()
+    args = (origins, EDGE_DIRECTIONS, box_min, box_max, active, 30.0, *arena)
+    compiled = compiled_raycast_hv()(*args)
+    eager = raycast_hv(*args)
+    assert torch.equal(compiled.distance, eager.distance)
+    assert torch.equal(compiled.kind, eager.kind)
+    _check_edge_cases(compiled)
+    # a second scene of the same shapes: no recompile needed, still exact
+    g = torch.Generator().manual_seed(6)
+    moved = origins + torch.randn(origins.shape, generator=g)
+    moved[:, 2] = moved[:, 2].clamp_max(-0.5)
+    flip = torch.rand(active.shape, generator=g) < 0.3
+    args = (moved, EDGE_DIRECTIONS, box_min, box_max, active ^ flip, 30.0, *arena)
+    compiled, eager = compiled_raycast_hv()(*args), raycast_hv(*args)
+    assert torch.equal(compiled.distance, eager.distance)
+    assert torch.equal(compiled.kind, eager.kind)
+    _assert_matches_reference(
+        compiled, moved, EDGE_DIRECTIONS, box_min, box_max, active ^ flip, 30.0, arena
+    )

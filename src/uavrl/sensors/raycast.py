@@ -288,22 +288,32 @@ class _RayPlan:
 _GROUPED_MIN_ELEMENTS = 1 << 14
 """:func:`raycast_hv` groups the rays from this many ray-box pairs (``N R B``) on."""
 
-_PLANS: dict[tuple, tuple[weakref.ref, int, _RayPlan]] = {}
+_PLANS: dict[tuple, tuple[weakref.ref, int, _RayPlan | _ColumnPlan]] = {}
 
 
-def _ray_plan(directions: Tensor, grouped: bool) -> _RayPlan:
-    """:class:`_RayPlan`, cached per directions tensor (identity and version: an in-place
+def _cached_plan(directions: Tensor, kind: tuple, make):
+    """``make()``, cached per directions tensor and ``kind`` (identity and version: an in-place
     change or a new tensor makes a new plan), so that a sensor casting the same rays every
-    step pays for the per-ray setup (and, for ``grouped``, a host read) once."""
-    key = (id(directions), grouped, directions.dtype)
+    step pays for the per-ray setup (and, for grouped rays, a host read) once."""
+    key = (id(directions), kind, directions.dtype)
     hit = _PLANS.get(key)
     if hit is not None and hit[0]() is directions and hit[1] == directions._version:
         return hit[2]
-    plan = _RayPlan(directions, grouped)
+    plan = make()
     if len(_PLANS) >= 64:
         _PLANS.clear()
     _PLANS[key] = (weakref.ref(directions), directions._version, plan)
     return plan
+
+
+def _ray_plan(directions: Tensor, grouped: bool) -> _RayPlan:
+    """:class:`_RayPlan`, cached (see :func:`_cached_plan`)."""
+    return _cached_plan(directions, ("slab", grouped), lambda: _RayPlan(directions, grouped))
+
+
+def _column_plan(directions: Tensor) -> _ColumnPlan:
+    """:class:`_ColumnPlan`, cached (see :func:`_cached_plan`)."""
+    return _cached_plan(directions, ("column",), lambda: _ColumnPlan(directions))
 
 
 def _shared_box_hits(
@@ -328,6 +338,85 @@ def _shared_box_hits(
                 if a not in axes:
                     valid = valid & inside[..., a]
         parts.append(_slab_hits(lo, hi, valid, coeff, axes))
+    building = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
+    if plan.unpermute is not None:
+        building = building[:, plan.unpermute]
+    return building
+
+
+class _ColumnPlan:
+    """What the compiled :func:`raycast_hv` derives from shared ``(R, 3)`` directions.
+
+    The rays are grouped by the set of axes on which their direction is not zero: for the
+    usual sensor (:func:`ray_directions`) ``(0, 1)`` for the oblique horizontal rays, ``(0,)``
+    for north and south, ``(1,)`` for east and west, ``(2,)`` for up and down. Each group is a
+    slab test on its own axes only; on every other axis its rays are parallel, which is a
+    per-box condition (the origin within that slab), so no ray ever meets a zero component.
+    """
+
+    def __init__(self, directions: Tensor) -> None:
+        self.zero, self.inv = _safe_inverse(directions)
+        groups: dict[tuple[int, ...], list[int]] = {}
+        for j, zeros in enumerate(self.zero.tolist()):  # host read, once per plan
+            groups.setdefault(tuple(a for a in range(3) if not zeros[a]), []).append(j)
+        self.columns = []  # (axes, (len(axes), R_g) inverse components of the group's rays)
+        order: list[int] = []
+        for axes, rows in groups.items():
+            self.columns.append((axes, self.inv[rows][:, list(axes)].T.contiguous()))
+            order += rows
+        self.unpermute = None
+        if order != list(range(directions.shape[0])):
+            self.unpermute = torch.tensor(order, device=directions.device).argsort()
+
+
+def _column_box_hits(
+    origins: Tensor,
+    plan: _ColumnPlan,
+    box_min: Tensor,
+    box_max: Tensor,
+    box_active: Tensor,
+) -> Tensor:
+    """Nearest box entry ``(N, R)`` (``inf`` where none) for the planned shared rays, written
+    for ``torch.compile``.
+
+    The slab method of :func:`raycast` as broadcast elementwise operations over
+    ``(N, R_g, B)`` per ray group (see :class:`_ColumnPlan`), ending in a min over the boxes:
+    inductor fuses each group into one loop nest, vectorised over the rays, with the
+    reduction inside, and nothing of size ``N R B`` is ever stored. The entry and exit
+    parameters are the same products ``lo * inv`` and ``hi * inv`` as in :func:`_slab_hits`
+    (there computed by a matrix product with exact zeros), and the rest is minima, maxima and
+    comparisons, so :func:`raycast_hv` reads the same distances and kinds either way (a
+    zero distance may differ in sign). Eager, this form is about 2x slower than
+    :func:`_shared_box_hits` (every operation makes a pass over ``(N, R_g, B)`` in memory),
+    so eager code does not use it.
+    """
+    dtype, inf = origins.dtype, math.inf
+    n = origins.shape[0]
+    o = origins[:, None, :]
+    lo, hi = box_min.to(dtype) - o, box_max.to(dtype) - o  # (N, B, 3)
+    inside = (lo <= 0) & (hi >= 0)  # (N, B, 3): origin within each slab (closed)
+    parts = []
+    for axes, inv in plan.columns:
+        valid = box_active  # (N, B); a group's rays are parallel to its other axes
+        for a in range(3):
+            if a not in axes:
+                valid = valid & inside[..., a]
+        if not axes:  # zero directions: a hit at 0 from inside a box, else none
+            hit = valid.any(dim=1, keepdim=True)
+            parts.append(torch.where(hit, 0.0, inf).to(dtype).expand(n, inv.shape[1]))
+            continue
+        t_enter = t_exit = None
+        for i, a in enumerate(axes):
+            t1 = lo[:, None, :, a] * inv[i][:, None]  # (N, R_g, B)
+            t2 = hi[:, None, :, a] * inv[i][:, None]
+            near, far = torch.minimum(t1, t2), torch.maximum(t1, t2)
+            t_enter = near if t_enter is None else torch.maximum(t_enter, near)
+            t_exit = far if t_exit is None else torch.minimum(t_exit, far)
+        t_enter = t_enter.clamp_min(0.0)  # origin inside the box -> 0
+        hit = valid[:, None, :] & (t_enter <= t_exit)
+        parts.append(torch.where(hit, t_enter, inf).amin(dim=2))  # (N, R_g)
+    if not parts:
+        return torch.full((n, 0), inf, dtype=dtype, device=origins.device)
     building = parts[0] if len(parts) == 1 else torch.cat(parts, dim=1)
     if plan.unpermute is not None:
         building = building[:, plan.unpermute]
@@ -516,17 +605,18 @@ def raycast_hv(
     the same ``directions`` tensor every step reads it on the host once.
     """
     return _checked_hv(
-        _hv_numeric, origins, directions, box_min, box_max, box_active, max_range, arena_min,
-        arena_max, ground,
+        _hv_numeric, False, origins, directions, box_min, box_max, box_active, max_range,
+        arena_min, arena_max, ground,
     )  # fmt: skip
 
 
 def _checked_hv(
-    numeric, origins, directions, box_min, box_max, box_active, max_range, arena_min=None,
-    arena_max=None, ground=True,
+    numeric, column, origins, directions, box_min, box_max, box_active, max_range,
+    arena_min=None, arena_max=None, ground=True,
 ) -> RaycastResult:  # fmt: skip
     """:func:`raycast_hv`'s checks and host-side ray plan, then ``numeric`` (the tensor work:
-    :func:`_hv_numeric` or its compiled version)."""
+    :func:`_hv_numeric` with a :class:`_RayPlan`, or for ``column`` the compiled
+    :func:`_column_numeric` with a :class:`_ColumnPlan`)."""
     max_range, directions, shared = _check_inputs(
         origins, directions, box_min, box_max, box_active, max_range, arena_min, arena_max
     )
@@ -536,8 +626,11 @@ def _checked_hv(
             f"{tuple(directions.shape)} (use raycast for per-env directions)"
         )
     n, r = origins.shape[0], directions.shape[0]
-    # Small batches: launch overhead dominates and one 3-D group (fewer kernels) is faster.
-    plan = _ray_plan(directions, grouped=n * box_min.shape[1] * r >= _GROUPED_MIN_ELEMENTS)
+    if column:
+        plan = _column_plan(directions)
+    else:
+        # Small batches: launch overhead dominates and one 3-D group (fewer kernels) is faster.
+        plan = _ray_plan(directions, grouped=n * box_min.shape[1] * r >= _GROUPED_MIN_ELEMENTS)
     return numeric(
         origins, plan, directions, box_min, box_max, box_active, max_range, arena_min,
         arena_max, ground,
@@ -554,6 +647,23 @@ def _hv_numeric(
         building = torch.full((n, r), math.inf, dtype=origins.dtype, device=origins.device)
     else:
         building = _shared_box_hits(origins, plan, box_min, box_max, box_active)
+    return _finish(
+        origins, directions, plan.zero, plan.inv, building, max_range, arena_min, arena_max,
+        ground,
+    )  # fmt: skip
+
+
+def _column_numeric(
+    origins, plan, directions, box_min, box_max, box_active, max_range, arena_min, arena_max,
+    ground,
+) -> RaycastResult:  # fmt: skip
+    """:func:`_hv_numeric` with :func:`_column_box_hits` (a :class:`_ColumnPlan`): the tensor
+    work that :func:`compiled_raycast_hv` compiles."""
+    n, r = origins.shape[0], directions.shape[0]
+    if box_min.shape[1] == 0:
+        building = torch.full((n, r), math.inf, dtype=origins.dtype, device=origins.device)
+    else:
+        building = _column_box_hits(origins, plan, box_min, box_max, box_active)
     return _finish(
         origins, directions, plan.zero, plan.inv, building, max_range, arena_min, arena_max,
         ground,
@@ -585,14 +695,39 @@ def point_box_distance(
     return dist.masked_fill(~box_active, math.inf)
 
 
+def _inductor_options() -> dict:
+    """Inductor settings for :func:`_column_box_hits`.
+
+    Inductor stores a pointwise intermediate to memory once it reads more than
+    ``realize_cpu_acc_reads_threshold`` (12) inputs. A ray group's ``(N, R_g, B)`` entry
+    parameters read about that many (box corners and origin per axis, the inverse directions,
+    the active flags), and stored, they turn the fused min over the boxes into a second pass
+    over ``N R_g B`` floats in memory: measured 17.6 ms instead of 1.7 ms for the 12 oblique
+    rays of the urban sensor cast alone at 4096 envs and 22 boxes (the full 18-ray sensor
+    happened to stay fused: 2.7 ms either way). Whether the threshold is hit depends on the
+    ray groups, so it is raised for this graph. A torch without the setting gets the
+    defaults (the same results, possibly slower).
+    """
+    from torch._inductor import config
+
+    if hasattr(config, "realize_cpu_acc_reads_threshold"):
+        return {"realize_cpu_acc_reads_threshold": 64}
+    return {}
+
+
 @functools.cache
 def compiled_raycast_hv():
     """:func:`raycast_hv` compiled by ``torch.compile`` (inductor), for large fixed batches.
 
-    Bit-identical results; about 2x faster at 4096 drones x 18 rays x 22 boxes on a CPU.
-    Each new batch size compiles again (5-20 s; inductor needs a C++ compiler on the CPU), so
-    call it only with a fixed batch (every row at once), not for varying subsets of rows.
-    Returned once per process (cached).
+    The same distances and kinds as :func:`raycast_hv` (``torch.equal``; tested), from a form
+    written for the compiler
+    (:func:`_column_box_hits`: elementwise slab tests per ray group, fused with the min over
+    the boxes, instead of the matrix products of the eager form). Measured at 4096 drones x 18
+    rays x 22 boxes on one CPU thread: about 2.7 ms a call, against 8.8 ms for the eager form
+    compiled and 23 ms eager. Each new batch size compiles again (5-20 s; inductor needs a C++
+    compiler on the CPU), so call it only with a fixed batch (every row at once), not for
+    varying subsets of rows. Returned once per process (cached).
     """
     # The checks and the host-side ray plan stay eager; only the tensor work is compiled.
-    return functools.partial(_checked_hv, torch.compile(_hv_numeric, dynamic=False))
+    numeric = torch.compile(_column_numeric, dynamic=False, options=_inductor_options())
+    return functools.partial(_checked_hv, numeric, True)
