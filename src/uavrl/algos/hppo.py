@@ -62,6 +62,9 @@ class HPPOConfig:
     """Total env steps = transitions, summed over sub-envs; rounded up to whole rollouts."""
     recurrent: bool = True
     """LSTM state encoder (the line's method); False is the MLP ablation."""
+    set_encoder: bool = False
+    """Device-set encoder with pointer heads (uavrl.algos.set_encoder): one network for any
+    device and channel count; the IoT env must have its count layout (count_features)."""
     rollout_steps: int = 128
     """env.step calls per rollout (the length of the recurrent training sequences)."""
     update_epochs: int = 4
@@ -123,6 +126,7 @@ class HPPOConfig:
 PRESETS: dict[str, Callable[[], HPPOConfig]] = {
     "lstm": HPPOConfig,
     "mlp": lambda: HPPOConfig(recurrent=False),
+    "set": lambda: HPPOConfig(set_encoder=True),
 }
 
 
@@ -176,6 +180,10 @@ class HybridActorCritic(nn.Module):
         orthogonal_init_(self.slot_logits, 0.01)
         self.value = nn.Linear(hidden, 1)
         orthogonal_init_(self.value, 1.0)
+
+    def availability(self, obs: torch.Tensor) -> torch.Tensor:
+        """The availability mask ``(B, C)`` bool at the end of the observation."""
+        return availability_mask(obs, self.spec)
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu"):
         """Zero LSTM states (4 tensors ``(batch, hidden)``); ``None`` for the MLP."""
@@ -315,7 +323,7 @@ class HybridPolicy:
             state = self.initial_state(obs.shape[0])
         features, state = self.net.encode(obs, state)
         mean, _, logits, _ = self.net.heads(features)
-        allocation = greedy_allocation_argmax(logits, availability_mask(obs, self.net.spec))
+        allocation = greedy_allocation_argmax(logits, self.net.availability(obs))
         return {"path": mean.clamp(-1.0, 1.0), "allocation": allocation}, state
 
 
@@ -325,10 +333,20 @@ def make_policy(obs_dim: int, act_dim: int, config: HPPOConfig) -> HybridPolicy:
         raise ValueError(
             f"act_dim {act_dim} != path_dim {config.path_dim} + num_slots {config.num_slots}"
         )
-    net = HybridActorCritic(
+    return HybridPolicy(build_network(obs_dim, config))
+
+
+def build_network(obs_dim: int, config: HPPOConfig) -> nn.Module:
+    """The actor-critic of ``config``: flat (:class:`HybridActorCritic`) or device-set
+    (:class:`uavrl.algos.set_encoder.SetActorCritic`)."""
+    if config.set_encoder:
+        from uavrl.algos.set_encoder import SetActorCritic, count_layout_devices
+
+        count_layout_devices(obs_dim)  # a clear error for a task without the count layout
+        return SetActorCritic(config.spec, config.hidden, config.recurrent, config.init_log_std)
+    return HybridActorCritic(
         obs_dim, config.spec, config.hidden, config.recurrent, config.init_log_std
     )
-    return HybridPolicy(net)
 
 
 # ---------------------------------------------------------------------------- losses
@@ -357,7 +375,7 @@ def evaluate_sequences(net: HybridActorCritic, batch: SequenceBatch):
     flat_obs = batch.obs.reshape(T * B, -1)
     path_lp, path_ent = path_log_prob(mean, std, batch.paths.reshape(T * B, -1))
     alloc_lp, alloc_ent = evaluate_allocation(
-        logits, availability_mask(flat_obs, net.spec), batch.allocations.reshape(T * B, -1)
+        logits, net.availability(flat_obs), batch.allocations.reshape(T * B, -1)
     )
     shape = (T, B)
     return (
@@ -465,9 +483,7 @@ def train(
         )
 
     torch.manual_seed(config.seed)
-    net = HybridActorCritic(obs_dim, spec, config.hidden, config.recurrent, config.init_log_std).to(
-        device
-    )
+    net = build_network(obs_dim, config).to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, eps=1e-5, **optimizer_kwargs())
     generator = make_generator(config.seed, device)
     _, start_step, reset_seed = resume_state(
@@ -509,7 +525,7 @@ def train(
                     mean, std, logits, value = net.heads(features)
                     path = mean + std * torch.randn(mean.shape, generator=generator, device=device)
                     allocation, alloc_lp, _ = sample_allocation(
-                        logits, availability_mask(obs, spec), generator
+                        logits, net.availability(obs), generator
                     )
                     path_lp, _ = path_log_prob(mean, std, path)
                 action = {"path": path.clamp(-1.0, 1.0), "allocation": allocation}
