@@ -28,6 +28,7 @@ from typing import Any
 
 import torch
 
+from uavrl.core.config import config_to_dict
 from uavrl.core.jsonio import write_json
 from uavrl.core.policy import Policy, reset_state
 from uavrl.core.progress import progress_bar
@@ -38,6 +39,7 @@ from uavrl.tasks.iot_collection import (
     IoTCollectionConfig,
     IoTCollectionEnv,
     Layout,
+    parse_config,
 )
 from uavrl.tasks.iot_layouts import HELDOUT_FAMILIES
 
@@ -218,10 +220,23 @@ def evaluate_layouts(
     return out
 
 
+NOT_FOR_REFERENCE = frozenset(
+    {
+        "layout", "allocation_mode", "count_features", "collection_weight", "distance_weight",
+        "distance_weight_min", "arrival_reward", "failure_penalty", "speed_penalty",
+        "acceleration_penalty", "energy_penalty",
+    }
+)  # fmt: skip
+"""Env kwargs that do not change what the reference can collect: the layout (set by the
+protocol), how actions and observations are shaped, and the reward's weights (the reference
+optimises data under the limits, not the reward)."""
+
+
 def reference_env_kwargs(env_kwargs: dict[str, Any]) -> dict[str, Any]:
-    """The task a policy's env kwargs make, as the reference flies it (its own allocation,
-    the layout set by the protocol)."""
-    return {k: v for k, v in env_kwargs.items() if k not in ("layout", "allocation_mode")}
+    """The task a policy's env kwargs make, as the reference flies it: without
+    :data:`NOT_FOR_REFERENCE`, so policies trained with other reward weights or observation
+    layouts share one reference."""
+    return {k: v for k, v in env_kwargs.items() if k not in NOT_FOR_REFERENCE}
 
 
 def evaluate_reference(
@@ -707,7 +722,8 @@ class LayoutProtocol:
         if config.reference == "none":
             return {policy.label: own}
         kwargs = reference_env_kwargs(policy.env_kwargs)
-        key = (config, json.dumps(kwargs, sort_keys=True, default=str))
+        task = config_to_dict(parse_config(kwargs))
+        key = (config, json.dumps(task, sort_keys=True, default=str))
         if key not in self._references:
             self._references[key] = evaluate_reference(kwargs, config, progress)
         return {REFERENCE_LABEL: self._references[key], policy.label: own}
