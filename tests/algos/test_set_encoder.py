@@ -158,3 +158,28 @@ def test_the_set_encoder_refuses_an_observation_without_the_count_layout():
         SetActorCritic(hybrid_spec(IoTCollectionEnv(num_envs=1, num_channels=9,
                                                     count_features=True).single_action_space),
                        32, True, -0.5)  # fmt: skip
+
+
+def test_one_set_policy_flies_every_device_and_channel_count(tmp_path):
+    """Untrained weights, so only the plumbing is checked: the protocol's adapter puts the
+    policy on the line's 10 devices and 3 channels, and the grid flies it on every cell."""
+    from uavrl.algos.hppo import HybridPolicy
+    from uavrl.controllers.iot_planner import adapt_checkpoint
+    from uavrl.eval.iot_collection import IoTEvalConfig, evaluate_grid, run_layout
+
+    _, _, net = make(num_devices=20, num_channels=5)
+    trained_on = {
+        "num_devices": 20, "num_channels": 5, "min_devices": 5, "min_channels": 1,
+        "count_features": True, "allocation_mode": "agent", "energy_penalty": 0.5,
+    }  # fmt: skip
+    policy, kwargs = adapt_checkpoint(HybridPolicy(net), trained_on)
+    assert kwargs == {"num_devices": 10, "num_channels": 3, "count_features": True,
+                      "energy_penalty": 0.5}  # fmt: skip
+    result = run_layout(policy, kwargs, "A", 2)
+    assert result.config.num_devices == 10 and len(result.devices) == 10
+    config = IoTEvalConfig(episodes=2, grid=True, grid_layout="ring", grid_devices=(7,),
+                           grid_channels=(1, 4), reference_generations=1)  # fmt: skip
+    grid = evaluate_grid(config, False, tmp_path, policies={"set": (policy, kwargs)})
+    for (n, k), cell in grid.items():
+        assert cell["set"].config.num_devices == n and cell["set"].config.num_channels == k
+        assert cell["set"].devices == cell["optimised reference"].devices

@@ -313,6 +313,17 @@ class HybridPolicy:
     def to(self, device: str | torch.device) -> HybridPolicy:
         return HybridPolicy(self.net, device)
 
+    @property
+    def any_counts(self) -> bool:
+        """Whether the network flies any device and channel count (the set encoder)."""
+        return hasattr(self.net, "for_slots")
+
+    def for_slots(self, num_slots: int) -> HybridPolicy:
+        """The same weights allocating ``num_slots`` channels (set encoder only)."""
+        if not self.any_counts:
+            raise ValueError("only a set-encoder policy can change its channel count")
+        return HybridPolicy(self.net.for_slots(num_slots), self.device)
+
     def initial_state(self, num_envs: int):
         return self.net.initial_state(num_envs, self.device)
 

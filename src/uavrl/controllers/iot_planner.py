@@ -115,14 +115,33 @@ class GreedyAllocationPolicy:
         return {"path": path, "allocation": greedy_allocation_from_obs(obs, self.config)}, state
 
 
+COUNT_FIELDS = ("num_devices", "num_channels", "min_devices", "min_channels", "count_features")
+
+
+def for_counts(
+    policy, env_kwargs: Mapping[str, Any], num_devices: int, num_channels: int
+) -> tuple[Any, dict[str, Any]]:
+    """An any-count policy (``policy.any_counts``: the set encoder) and its env kwargs for
+    the task with ``num_devices`` devices and ``num_channels`` channels, every one present
+    and usable, in the count layout it reads."""
+    kwargs = {k: v for k, v in env_kwargs.items() if k not in COUNT_FIELDS}
+    kwargs |= {"num_devices": num_devices, "num_channels": num_channels, "count_features": True}
+    return policy.for_slots(num_channels), kwargs
+
+
 def adapt_checkpoint(policy, env_kwargs: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
     """A checkpoint of ``IoTCollection-v0`` as the protocols fly it (the task registry's
     ``adapt_checkpoint``): a path-only policy trained with ``allocation_mode="greedy"`` gets
     the greedy allocation (:class:`GreedyAllocationPolicy`) and flies the default hybrid
-    action; other policies are returned as they are."""
+    action; an any-count policy (trained over device and channel counts) flies the line's
+    task, 10 devices and 3 channels (:func:`for_counts`; ``uavrl eval --grid`` flies it on
+    the others); other policies are returned as they are."""
     env_kwargs = dict(env_kwargs)
     if env_kwargs.pop("allocation_mode", "agent") == "greedy":
         policy = GreedyAllocationPolicy(policy, parse_config(env_kwargs))
+    if getattr(policy, "any_counts", False):
+        line = IoTCollectionConfig()
+        policy, env_kwargs = for_counts(policy, env_kwargs, line.num_devices, line.num_channels)
     return policy, env_kwargs
 
 

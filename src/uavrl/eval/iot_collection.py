@@ -291,11 +291,16 @@ def evaluate_reference(
 
 
 def evaluate_grid(
-    config: IoTEvalConfig, progress: bool = True, cache_dir: str | Path | None = None
+    config: IoTEvalConfig,
+    progress: bool = True,
+    cache_dir: str | Path | None = None,
+    policies: dict[str, tuple[Policy, dict[str, Any]]] | None = None,
 ) -> dict[tuple[int, int], dict[str, LayoutResult]]:
-    """The planner and the optimised reference on ``grid_layout`` for every (N, K) of the
-    grid: ``{(num_devices, num_channels): {label: LayoutResult}}``."""
-    from uavrl.controllers.iot_planner import IoTPlannerPolicy
+    """The planner, the optimised reference and every any-count policy of ``policies``
+    (``{label: (policy, env_kwargs)}``, flown by :func:`~uavrl.controllers.iot_planner.
+    for_counts`) on ``grid_layout`` for every (N, K) of the grid:
+    ``{(num_devices, num_channels): {label: LayoutResult}}``."""
+    from uavrl.controllers.iot_planner import IoTPlannerPolicy, for_counts
 
     layout = config.grid_layout
     one = replace(config, layouts=(layout,))
@@ -307,28 +312,44 @@ def evaluate_grid(
         planner = IoTPlannerPolicy.for_task(kwargs)
         flown = run_layout(planner, kwargs, layout, config.episodes, config.device)
         out[(n, k)] = {REFERENCE_LABEL: reference, PLANNER_LABEL: flown}
+        for label, (policy, base) in (policies or {}).items():
+            cell_policy, cell_kwargs = for_counts(policy, base, n, k)
+            out[(n, k)][label] = run_layout(
+                cell_policy, cell_kwargs, layout, config.episodes, config.device
+            )
     return out
 
 
 def grid_table(grid: dict[tuple[int, int], dict[str, LayoutResult]], layout: str) -> str:
-    """Planner data as % of the reference per (N, K), with the reference's data %."""
+    """Each method's data as % of the reference per (N, K) (the reference's own data % in
+    its table), with the destination reached."""
     devices = sorted({n for n, _ in grid})
     channels = sorted({k for _, k in grid})
-    lines = [
-        f"Planner, % of the optimised reference (reference: % of all data), layout {layout}",
-        "",
-        "| devices N \\ channels K | " + " | ".join(str(k) for k in channels) + " |",
-        "|---|" + "---|" * len(channels),
-    ]
-    for n in devices:
-        cells = []
-        for k in channels:
-            cell = grid[(n, k)]
-            share = share_of_reference(cell[PLANNER_LABEL], cell[REFERENCE_LABEL])
-            data = cell[REFERENCE_LABEL].means["data_fraction"]
-            cells.append(f"{100 * share:.1f} ({100 * data:.1f})")
-        lines.append(f"| {n} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
+    labels = list(next(iter(grid.values())))
+    lines = []
+    for label in labels:
+        own = label == REFERENCE_LABEL
+        what = "% of all data" if own else "% of the optimised reference"
+        lines += [
+            f"{label}, {what} (destination reached %), layout {layout}",
+            "",
+            "| devices N \\ channels K | " + " | ".join(str(k) for k in channels) + " |",
+            "|---|" + "---|" * len(channels),
+        ]
+        for n in devices:
+            cells = []
+            for k in channels:
+                cell = grid[(n, k)]
+                r = cell[label]
+                value = (
+                    r.means["data_fraction"]
+                    if own
+                    else share_of_reference(r, cell[REFERENCE_LABEL])
+                )
+                cells.append(f"{100 * value:.1f} ({100 * r.means['reached_destination']:.0f})")
+            lines.append(f"| {n} | " + " | ".join(cells) + " |")
+        lines.append("")
+    return "\n".join(lines).rstrip()
 
 
 def grid_to_json(grid: dict[tuple[int, int], dict[str, LayoutResult]]) -> list[dict[str, Any]]:
@@ -357,15 +378,17 @@ def _grid_plot(grid, layout: str, file: Path) -> None:
 
     devices = sorted({n for n, _ in grid})
     channels = sorted({k for _, k in grid})
-    share = [[100 * share_of_reference(grid[(n, k)][PLANNER_LABEL], grid[(n, k)][REFERENCE_LABEL])
-              for k in channels] for n in devices]  # fmt: skip
+    methods = [label for label in next(iter(grid.values())) if label != REFERENCE_LABEL]
+    panels = [
+        ([[100 * share_of_reference(grid[(n, k)][label], grid[(n, k)][REFERENCE_LABEL])
+           for k in channels] for n in devices], f"{label}, % of the optimised reference")
+        for label in methods
+    ]  # fmt: skip
     data = [[100 * grid[(n, k)][REFERENCE_LABEL].means["data_fraction"] for k in channels]
             for n in devices]  # fmt: skip
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for ax, values, title in (
-        (axes[0], share, "planner, % of the optimised reference"),
-        (axes[1], data, "optimised reference, % of all data"),
-    ):
+    panels.append((data, "optimised reference, % of all data"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5 * len(panels), 4), squeeze=False)
+    for ax, (values, title) in zip(axes.flat, panels, strict=True):
         image = ax.imshow(values, origin="lower", cmap="viridis", vmin=0, vmax=100,
                           aspect="auto")  # fmt: skip
         for i, row in enumerate(values):
@@ -713,12 +736,15 @@ class LayoutProtocol:
 
     def __init__(self) -> None:
         self._references: dict[Any, dict[str, LayoutResult]] = {}
+        self._any_count: dict[str, tuple[Policy, dict[str, Any]]] = {}
 
     def evaluate(self, policy, config: IoTEvalConfig, progress: bool) -> dict[str, Any]:
         """The policy on every layout; with ``reference="optimised"`` also the optimised
         reference for the policy's task (computed once per task and config, first in the
         results)."""
         own = evaluate_layouts(policy.policy, policy.env_kwargs, config, policy.label, progress)
+        if getattr(policy.policy, "any_counts", False):  # flown on every cell of --grid
+            self._any_count[policy.label] = (policy.policy, dict(policy.env_kwargs))
         if config.reference == "none":
             return {policy.label: own}
         kwargs = reference_env_kwargs(policy.env_kwargs)
@@ -738,7 +764,9 @@ class LayoutProtocol:
         sweeps = None
         if config.sweeps:
             sweeps = planner_sweeps(config.layouts, config.episodes, config.device)
-        grid = evaluate_grid(config) if config.grid else None
+        labels = set(results)
+        mine = {k: v for k, v in self._any_count.items() if k in labels}
+        grid = evaluate_grid(config, policies=mine) if config.grid else None
         return write_report(results, out_dir, sweeps, grid, config.grid_layout)
 
     def demo(self, options) -> Path:
