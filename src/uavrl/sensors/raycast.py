@@ -628,6 +628,12 @@ def _checked_hv(
     n, r = origins.shape[0], directions.shape[0]
     if column:
         plan = _column_plan(directions)
+        # Dense inputs: inductor picks the loop order and vectorised dimension from the
+        # strides, and origins laid out (3, N) (as the compiled quadrotor step returns them)
+        # made it vectorise over envs, 3.9 ms a call instead of 2.6 (4096 envs); copying
+        # 4096 x 3 floats costs microseconds. It also keeps one compiled graph for any layout.
+        origins, box_min, box_max = origins.contiguous(), box_min.contiguous(), box_max.contiguous()
+        box_active = box_active.contiguous()
     else:
         # Small batches: launch overhead dominates and one 3-D group (fewer kernels) is faster.
         plan = _ray_plan(directions, grouped=n * box_min.shape[1] * r >= _GROUPED_MIN_ELEMENTS)
