@@ -210,6 +210,32 @@ class RecurrentHybridGraph(HybridGraph):
         return path, allocation, h_out, c_out
 
 
+class SetHybridGraph(nn.Module):
+    """The actor half of :class:`uavrl.algos.set_encoder.SetActorCritic` as
+    :meth:`uavrl.algos.hppo.HybridPolicy.act` runs it, with the actor's LSTM state as inputs
+    ``h, c`` and outputs (zeros for the MLP variant, passed through)."""
+
+    def __init__(self, net: nn.Module) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(
+        self, obs: torch.Tensor, h: torch.Tensor, c: torch.Tensor
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        from uavrl.algos.hppo import greedy_allocation_argmax
+        from uavrl.algos.set_encoder import split_count_layout
+
+        net = self.net
+        devices, globals_, present, available, usable = split_count_layout(obs, net.spec.num_slots)
+        emb, _, x = net.actor.prepare(devices, globals_, present)
+        state = (h, c) if net.recurrent else None
+        h_out, next_state = net.actor.step(x, state)
+        c_out = next_state[1] if next_state is not None else c
+        mean, _, logits = net.actor_heads(net.actor_features(emb, h_out, present, usable))
+        allocation = greedy_allocation_argmax(logits, available)
+        return mean.clamp(-1.0, 1.0), allocation, h_out if net.recurrent else h, c_out
+
+
 def policy_graph(policy: Any) -> PolicyGraph:
     """The traceable graph of an evaluation ``Policy`` (as resolved for its task).
 
@@ -244,6 +270,8 @@ def policy_graph(policy: Any) -> PolicyGraph:
         )
     if isinstance(policy, ActorPolicy):
         return _actor_graph(policy)
+    if isinstance(policy, HybridPolicy) and policy.any_counts:
+        return _set_graph(policy)
     if isinstance(policy, HybridPolicy):
         net = policy.net.to("cpu").eval()
         spec, hidden = net.spec, int(net.hidden)
@@ -284,6 +312,46 @@ def policy_graph(policy: Any) -> PolicyGraph:
     raise ValueError(
         f"a {type(policy).__name__} cannot be exported: only trained actors (ActorPolicy), "
         "hybrid PPO policies and path actors with the greedy allocation are networks"
+    )
+
+
+def _set_graph(policy: Any) -> PolicyGraph:
+    """The set-encoder policy as its protocol flies it: the line's task of the policy's
+    channel count (``spec.num_slots``); the device count D is the task's (the graph is traced
+    at the training task's ``num_choices``; any D in the count layout runs through it)."""
+    net = policy.net.to("cpu").eval()
+    spec, hidden = net.spec, int(net.hidden)
+    d = int(spec.num_choices)
+    obs = TensorInfo(
+        "obs",
+        ("batch", 9 + 6 * d),
+        "float32",
+        f"the IoT count layout of {d} devices (count_features=True); its last {d} entries "
+        "are the availability mask",
+    )
+    outputs = [
+        TensorInfo("path", ("batch", spec.path_dim), "float32", "path command in [-1, 1]"),
+        TensorInfo(
+            "allocation",
+            ("batch", spec.num_slots),
+            "int64",
+            f"device per channel, pointer heads taken greedily in slot order ({d} = none)",
+        ),
+    ]
+    state_in = [
+        TensorInfo(n, ("batch", hidden), "float32", f"actor LSTM {n} (zeros at a start)")
+        for n in ("h", "c")
+    ]
+    state_out = [
+        TensorInfo(f"{n}_out", ("batch", hidden), "float32", f"next actor LSTM {n}")
+        for n in ("h", "c")
+    ]
+    return PolicyGraph(
+        SetHybridGraph(net).eval(),
+        "hybrid-set",
+        [obs, *state_in],
+        outputs + state_out,
+        ["the torch policy's critic is left out: it never reaches an action"],
     )
 
 

@@ -183,3 +183,26 @@ def test_one_set_policy_flies_every_device_and_channel_count(tmp_path):
     for (n, k), cell in grid.items():
         assert cell["set"].config.num_devices == n and cell["set"].config.num_channels == k
         assert cell["set"].devices == cell["optimised reference"].devices
+
+
+def test_a_set_policy_exports_to_onnx_and_matches_torch():
+    pytest.importorskip("onnxruntime")
+    from uavrl.algos.hppo import HybridPolicy
+    from uavrl.controllers.iot_planner import for_counts
+    from uavrl.export import compare_outputs, export_graph, onnx_session, policy_graph
+
+    _, _, net = make(num_devices=10, num_channels=3)
+    policy, kwargs = for_counts(HybridPolicy(net), {}, 10, 3)
+    graph = policy_graph(policy)
+    assert graph.kind == "hybrid-set" and [i.name for i in graph.inputs] == ["obs", "h", "c"]
+    session = onnx_session(export_graph(graph).SerializeToString())
+    # random inputs: floats to float32 noise, integer allocations exactly
+    assert compare_outputs(graph, session, graph.example_inputs(16, torch.Generator())) < 1e-5
+    env = IoTCollectionEnv(num_envs=4, **kwargs)
+    obs, _ = env.reset(seed=0)
+    action, state = policy.act(obs, policy.initial_state(4))
+    zeros = torch.zeros(4, 128).numpy()
+    path, allocation, h, _ = session.run(None, {"obs": obs.numpy(), "h": zeros, "c": zeros})
+    assert (allocation == action["allocation"].numpy()).all()
+    assert abs(path - action["path"].numpy()).max() < 1e-5
+    assert abs(h - state[0].numpy()).max() < 1e-5

@@ -201,13 +201,18 @@ class SetActorCritic(nn.Module):
         next_state = None if state is None else (*actor_state, *critic_state)
         return self._pack(emb, h, pooled_c, h_c, present, usable), next_state
 
-    def _pack(self, emb, h, pooled_c, h_c, present, usable) -> torch.Tensor:
+    def actor_features(self, emb, h, present, usable) -> torch.Tensor:
+        """The actor's row of the packed features, ``(B, H + E + D E + 1)``: the LSTM state,
+        the attention context, the pointer keys and the usable channel count."""
         scale = 1.0 / math.sqrt(self.embed)
         score = torch.einsum("bde,be->bd", emb, self.query(h)) * scale
         weight = torch.softmax(score.masked_fill(~present, -1e9), dim=-1) * present
         context = torch.einsum("bd,bde->be", weight, emb)
         keys = self.key(emb).flatten(1)  # (B, D E)
-        actor = torch.cat([h, context, keys, usable[:, None].to(h.dtype)], dim=-1)
+        return torch.cat([h, context, keys, usable[:, None].to(h.dtype)], dim=-1)
+
+    def _pack(self, emb, h, pooled_c, h_c, present, usable) -> torch.Tensor:
+        actor = self.actor_features(emb, h, present, usable)
         critic = torch.cat([h_c, pooled_c], dim=-1)
         critic = torch.nn.functional.pad(critic, (0, actor.shape[1] - critic.shape[1]))
         return torch.stack([actor, critic], dim=-2)
@@ -238,8 +243,15 @@ class SetActorCritic(nn.Module):
 
     def heads(self, features: torch.Tensor):
         """Path mean (B, P), path std (P,), slot logits (B, K, D + 1) and value (B,)."""
+        mean, std, logits = self.actor_heads(features[..., 0, :])
+        critic = features[..., 1, :]
+        value = self.value(critic[:, : self.hidden + 2 * self.embed]).squeeze(-1)
+        return mean, std, logits, value
+
+    def actor_heads(self, actor: torch.Tensor):
+        """Path mean (B, P), path std (P,) and slot logits (B, K, D + 1) from the actor's
+        row of the features."""
         h_dim, e = self.hidden, self.embed
-        actor, critic = features[..., 0, :], features[..., 1, :]
         d = (actor.shape[-1] - h_dim - e - 1) // e
         z = actor[:, : h_dim + e]
         keys = actor[:, h_dim + e : h_dim + e + d * e].reshape(-1, d, e)
@@ -248,9 +260,8 @@ class SetActorCritic(nn.Module):
         queries = self.slot_query(z)[:, None, :] + self.slot_embedding[None, :k]  # (B, K, E)
         pointer = torch.einsum("bke,bde->bkd", queries, keys) / math.sqrt(e)
         # a channel beyond the usable count can only choose none
-        closed = torch.arange(k, device=features.device)[None, :] >= usable[:, None]
+        closed = torch.arange(k, device=actor.device)[None, :] >= usable[:, None]
         pointer = pointer.masked_fill(closed[..., None], -1e9)
         none = self.none_logit(z)[:, :k, None]
         logits = torch.cat([pointer, none], dim=-1)
-        value = self.value(critic[:, : h_dim + 2 * e]).squeeze(-1)
-        return self.path_mean(z), self.path_log_std.exp(), logits, value
+        return self.path_mean(z), self.path_log_std.exp(), logits
