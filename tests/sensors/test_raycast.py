@@ -568,7 +568,8 @@ def test_raycast_hv_city_scene_equals_general_path():
     box_min = torch.cat([center - half, -height], dim=-1)
     box_max = torch.cat([center + half, torch.zeros(n, b, 1)], dim=-1)
     active = torch.rand(n, b, generator=g) < 0.8
-    origins = torch.cat([torch.rand(n, 2, generator=g) * 80 - 40, -torch.rand(n, 1) * 35], -1)
+    heights = -torch.rand(n, 1, generator=g) * 35
+    origins = torch.cat([torch.rand(n, 2, generator=g) * 80 - 40, heights], -1)
     origins[:8] = box_min[:8, 0] + 0.5 * (box_max[:8, 0] - box_min[:8, 0])  # inside a box
     origins[8:16, :2] = box_min[8:16, 1, :2]  # on a building's corner edge
     dirs = ray_directions(16)

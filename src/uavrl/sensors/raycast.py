@@ -170,9 +170,6 @@ def _safe_inverse(directions: Tensor) -> tuple[Tensor, Tensor]:
     return zero, inv.masked_fill(zero, 0.0)
 
 
-_CHUNK_ELEMENTS = 1 << 17
-
-
 def _slab_coefficients(inv: Tensor, zero: Tensor, axes: tuple[int, ...]) -> Tensor:
     """``(3k + 1, 2 k R)`` map from box features to ``[near, far] x axis x ray`` parameters.
 
