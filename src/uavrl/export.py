@@ -294,14 +294,7 @@ def policy_graph(policy: Any) -> PolicyGraph:
         ]
         if not net.recurrent:
             return PolicyGraph(HybridGraph(net).eval(), "hybrid-mlp", [obs], outputs)
-        state_in = [
-            TensorInfo(n, ("batch", hidden), "float32", f"actor LSTM {n} (zeros at a start)")
-            for n in ("h", "c")
-        ]
-        state_out = [
-            TensorInfo(f"{n}_out", ("batch", hidden), "float32", f"next actor LSTM {n}")
-            for n in ("h", "c")
-        ]
+        state_in, state_out = _lstm_state_infos(hidden)
         return PolicyGraph(
             RecurrentHybridGraph(net).eval(),
             "hybrid-lstm",
@@ -313,6 +306,19 @@ def policy_graph(policy: Any) -> PolicyGraph:
         f"a {type(policy).__name__} cannot be exported: only trained actors (ActorPolicy), "
         "hybrid PPO policies and path actors with the greedy allocation are networks"
     )
+
+
+def _lstm_state_infos(hidden: int) -> tuple[list[TensorInfo], list[TensorInfo]]:
+    """The actor LSTM's ``h, c`` inputs and ``h_out, c_out`` outputs."""
+    state_in = [
+        TensorInfo(n, ("batch", hidden), "float32", f"actor LSTM {n} (zeros at a start)")
+        for n in ("h", "c")
+    ]
+    state_out = [
+        TensorInfo(f"{n}_out", ("batch", hidden), "float32", f"next actor LSTM {n}")
+        for n in ("h", "c")
+    ]
+    return state_in, state_out
 
 
 def _set_graph(policy: Any) -> PolicyGraph:
@@ -338,14 +344,7 @@ def _set_graph(policy: Any) -> PolicyGraph:
             f"device per channel, pointer heads taken greedily in slot order ({d} = none)",
         ),
     ]
-    state_in = [
-        TensorInfo(n, ("batch", hidden), "float32", f"actor LSTM {n} (zeros at a start)")
-        for n in ("h", "c")
-    ]
-    state_out = [
-        TensorInfo(f"{n}_out", ("batch", hidden), "float32", f"next actor LSTM {n}")
-        for n in ("h", "c")
-    ]
+    state_in, state_out = _lstm_state_infos(hidden)
     return PolicyGraph(
         SetHybridGraph(net).eval(),
         "hybrid-set",

@@ -131,6 +131,22 @@ PRESETS: dict[str, Callable[[], HPPOConfig]] = {
 
 
 # ---------------------------------------------------------------------------- network
+def make_core(hidden: int, recurrent: bool) -> nn.Module:
+    """An encoder's core: an LSTM cell (orthogonal weights, zero biases) or, for the MLP
+    ablation, a Linear layer (its tanh is applied by the caller)."""
+    if not recurrent:
+        core = nn.Linear(hidden, hidden)
+        orthogonal_init_(core, math.sqrt(2.0))
+        return core
+    cell = nn.LSTMCell(hidden, hidden)
+    for name, param in cell.named_parameters():
+        if "bias" in name:
+            nn.init.zeros_(param)
+        else:
+            nn.init.orthogonal_(param, 1.0)
+    return cell
+
+
 class Encoder(nn.Module):
     """``obs -> Linear + tanh -> LSTMCell`` (recurrent) or ``-> Linear + tanh`` (MLP)."""
 
@@ -139,16 +155,7 @@ class Encoder(nn.Module):
         self.hidden, self.recurrent = hidden, recurrent
         self.embed = nn.Linear(obs_dim, hidden)
         orthogonal_init_(self.embed, math.sqrt(2.0))
-        if recurrent:
-            self.core: nn.Module = nn.LSTMCell(hidden, hidden)
-            for name, param in self.core.named_parameters():
-                if "bias" in name:
-                    nn.init.zeros_(param)
-                else:
-                    nn.init.orthogonal_(param, 1.0)
-        else:
-            self.core = nn.Linear(hidden, hidden)
-            orthogonal_init_(self.core, math.sqrt(2.0))
+        self.core = make_core(hidden, recurrent)
 
     def forward(self, obs: torch.Tensor, state):
         x = torch.tanh(self.embed(obs))

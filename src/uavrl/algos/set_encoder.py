@@ -33,6 +33,7 @@ import math
 import torch
 from torch import nn
 
+from uavrl.algos.hppo import make_core
 from uavrl.algos.networks import orthogonal_init_
 from uavrl.core.hybrid import HybridSpec
 
@@ -96,16 +97,7 @@ class DeviceSetEncoder(nn.Module):
                 orthogonal_init_(layer, math.sqrt(2.0))
         self.mix = nn.Linear(GLOBAL_FEATURES + 2 * embed, hidden)
         orthogonal_init_(self.mix, math.sqrt(2.0))
-        if recurrent:
-            self.core: nn.Module = nn.LSTMCell(hidden, hidden)
-            for name, param in self.core.named_parameters():
-                if "bias" in name:
-                    nn.init.zeros_(param)
-                else:
-                    nn.init.orthogonal_(param, 1.0)
-        else:
-            self.core = nn.Linear(hidden, hidden)
-            orthogonal_init_(self.core, math.sqrt(2.0))
+        self.core = make_core(hidden, recurrent)
 
     def prepare(self, devices, globals_, present):
         """The part without memory, batched over any rows: embeddings (B, D, E), pooled

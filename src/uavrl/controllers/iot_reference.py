@@ -45,7 +45,7 @@ import hashlib
 import json
 import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -217,18 +217,19 @@ EPISODE_KEYS = (
 )
 
 
-def fly(
-    schedule: Schedule,
+def fly_policy(
+    make_policy: Callable[[IoTCollectionConfig], Any],
     positions: torch.Tensor,
     data_bits: torch.Tensor,
     env_kwargs: Mapping[str, Any],
 ) -> dict[str, torch.Tensor]:
-    """Fly each row's schedule on its scene (``positions`` (N, D, 2) m, ``data_bits`` (N, D))
-    for one episode in one batched env; the episode metrics ``{key: (N,)}``."""
+    """Fly ``make_policy(task config)`` on each scene (``positions`` (N, D, 2) m,
+    ``data_bits`` (N, D)) for one episode in one batched env; the episode metrics
+    ``{key: (N,)}`` of :data:`EPISODE_KEYS`."""
     n = positions.shape[0]
     env = IoTCollectionEnv(num_envs=n, **env_kwargs)
     obs, _ = env.reset(seed=0, options={"scene": IoTScene(positions, data_bits)})
-    policy = IoTSchedulePolicy(schedule, PlannerConfig(config=env.config))
+    policy = make_policy(env.config)
     state = policy.initial_state(n)
     done = torch.zeros(n, dtype=torch.bool)
     out = {key: torch.zeros(n, dtype=torch.float64) for key in EPISODE_KEYS}
@@ -244,6 +245,21 @@ def fly(
         if bool(done.all()):
             break
     return out
+
+
+def fly(
+    schedule: Schedule,
+    positions: torch.Tensor,
+    data_bits: torch.Tensor,
+    env_kwargs: Mapping[str, Any],
+) -> dict[str, torch.Tensor]:
+    """Fly each row's schedule on its scene (see :func:`fly_policy`)."""
+    return fly_policy(
+        lambda task: IoTSchedulePolicy(schedule, PlannerConfig(config=task)),
+        positions,
+        data_bits,
+        env_kwargs,
+    )
 
 
 def schedule_cost(metrics: Mapping[str, torch.Tensor], config: ReferenceConfig) -> torch.Tensor:
@@ -343,24 +359,10 @@ def planner_fractions(
     positions: torch.Tensor, data_bits: torch.Tensor, env_kwargs: Mapping[str, Any]
 ) -> torch.Tensor:
     """The planner's data fraction on each scene (S,), flown in one batch."""
-    n = positions.shape[0]
-    env = IoTCollectionEnv(num_envs=n, **env_kwargs)
-    obs, _ = env.reset(seed=0, options={"scene": IoTScene(positions, data_bits)})
-    policy = IoTPlannerPolicy(PlannerConfig(config=env.config))
-    state = policy.initial_state(n)
-    done = torch.zeros(n, dtype=torch.bool)
-    out = torch.zeros(n, dtype=torch.float64)
-    for _ in range(env.config.max_steps + 1):
-        action, state = policy.act(obs, state)
-        obs, _, _, _, info = env.step(action)
-        if "episode" in info:
-            first = info["_episode"] & ~done
-            out = torch.where(first, info["episode"]["data_fraction"].double(), out)
-            done |= info["_episode"]
-            state = reset_state(policy, state, info["_episode"])
-        if bool(done.all()):
-            break
-    return out
+    metrics = fly_policy(
+        lambda task: IoTPlannerPolicy(PlannerConfig(config=task)), positions, data_bits, env_kwargs
+    )
+    return metrics["data_fraction"]
 
 
 def optimise_reference(

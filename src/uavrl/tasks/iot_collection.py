@@ -445,20 +445,7 @@ def split_observation(obs: torch.Tensor, num_devices: int) -> IoTObservation:
             f"an IoTCollection observation with {d} devices is (N, {8 + 5 * d}), or (N, "
             f"{9 + 6 * d}) with count features, got {tuple(obs.shape)}"
         )
-    if obs.shape[1] == 9 + 6 * d:
-        return IoTObservation(
-            position=obs[:, 0:2],
-            velocity=obs[:, 2:4],
-            to_destination=obs[:, 4:6],
-            energy=obs[:, 6],
-            time_left=obs[:, 7],
-            device_offset=obs[:, 8 : 8 + 2 * d].reshape(-1, d, 2),
-            remaining=obs[:, 8 + 2 * d : 8 + 3 * d],
-            rate=obs[:, 8 + 3 * d : 8 + 4 * d],
-            available=obs[:, 9 + 5 * d :] > 0.5,
-            present=obs[:, 8 + 4 * d : 8 + 5 * d] > 0.5,
-            usable_channels=obs[:, 8 + 5 * d],
-        )
+    counts = obs.shape[1] == 9 + 6 * d
     return IoTObservation(
         position=obs[:, 0:2],
         velocity=obs[:, 2:4],
@@ -468,7 +455,9 @@ def split_observation(obs: torch.Tensor, num_devices: int) -> IoTObservation:
         device_offset=obs[:, 8 : 8 + 2 * d].reshape(-1, d, 2),
         remaining=obs[:, 8 + 2 * d : 8 + 3 * d],
         rate=obs[:, 8 + 3 * d : 8 + 4 * d],
-        available=obs[:, 8 + 4 * d :] > 0.5,
+        available=obs[:, obs.shape[1] - d :] > 0.5,
+        present=obs[:, 8 + 4 * d : 8 + 5 * d] > 0.5 if counts else None,
+        usable_channels=obs[:, 8 + 5 * d] if counts else None,
     )
 
 
