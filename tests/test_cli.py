@@ -154,3 +154,21 @@ def test_unknown_hitl_mode_exits_2_before_evaluating(capsys):
         main(["eval", "urban-pursuit", "--policy", "baseline", "--hitl", "human"])
     assert exc.value.code == 2
     assert "unknown --hitl 'human'" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("flags", "devices", "layout"),
+    [([], 20, "families"), (["--num-devices", "12", "--layout", "ring"], 12, "ring")],
+)
+def test_a_recipes_env_kwargs_beat_the_flags_defaults_and_given_flags_beat_the_recipe(
+    tmp_path, flags, devices, layout
+):
+    """``--algo iot-set`` trains on 20 device slots and the training families although the
+    task flags default to 10 devices and the mixed layout; flags given on the line win."""
+    out = tmp_path / "run"
+    args = ["train", "iot-collection", "--algo", "iot-set", "--steps", "64", "--num-envs", "4",
+            "--out", str(out), "--no-progress", "--set", "rollout_steps=16"]  # fmt: skip
+    assert main([*args, *flags]) == 0
+    saved = json.loads((out / "checkpoint" / "config.json").read_text())["env_kwargs"]
+    assert saved["num_devices"] == devices and saved["layout"] == layout
+    assert saved["min_devices"] == 5 and saved["num_channels"] == 5 and saved["min_channels"] == 1

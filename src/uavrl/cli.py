@@ -337,9 +337,13 @@ def cmd_train(args: argparse.Namespace) -> int:
     resume = None
     if args.resume is not None:
         resume, config = _resume_config(args, task, recipe, config)
+    # the recipe's env kwargs beat the task flags' defaults; flags given explicitly beat both
+    options = _task_options(args, task, "train")
+    given = set(getattr(args, "given_task_flags", ()))
     env_kwargs = {
+        **options,
         **recipe.env_kwargs,
-        **_task_options(args, task, "train"),
+        **{k: v for k, v in options.items() if k in given},
         **_compile_kwargs(args.compile, task),
         **_env_overrides(args.env_set, task),
     }

@@ -963,6 +963,20 @@ TASK = register(
             "lstm-hppo": TrainRecipe("hppo", "lstm", {"allocation_mode": "agent"}),
             "mlp-hppo": TrainRecipe("hppo", "mlp", {"allocation_mode": "agent"}),
             "ddpg-greedy": TrainRecipe("ddpg", None, {"allocation_mode": "greedy"}),
+            # one policy for any layout, device count (5-20) and channel count (1-5)
+            "iot-set": TrainRecipe(
+                "hppo",
+                "set",
+                {
+                    "allocation_mode": "agent",
+                    "layout": "families",
+                    "num_devices": 20,
+                    "num_channels": 5,
+                    "min_devices": 5,
+                    "min_channels": 1,
+                    "energy_penalty": 0.5,
+                },  # fmt: skip
+            ),
         },
         options=(
             TaskOption(
