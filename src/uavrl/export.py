@@ -322,9 +322,9 @@ def _lstm_state_infos(hidden: int) -> tuple[list[TensorInfo], list[TensorInfo]]:
 
 
 def _set_graph(policy: Any) -> PolicyGraph:
-    """The set-encoder policy as its protocol flies it: the line's task of the policy's
-    channel count (``spec.num_slots``); the device count D is the task's (the graph is traced
-    at the training task's ``num_choices``; any D in the count layout runs through it)."""
+    """The set-encoder policy as its protocol flies it: the task of ``spec.num_choices``
+    devices and ``spec.num_slots`` channels (:func:`uavrl.controllers.iot_planner.
+    for_counts` sets both; the weights are the same for every task)."""
     net = policy.net.to("cpu").eval()
     spec, hidden = net.spec, int(net.hidden)
     d = int(spec.num_choices)

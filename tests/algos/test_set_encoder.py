@@ -97,7 +97,7 @@ def test_channels_beyond_the_usable_count_can_only_choose_none():
     assert bool((allocation[closed] == 6).all())
 
 
-def test_a_sequence_equals_its_steps_and_for_slots_shares_the_weights():
+def test_a_sequence_equals_its_steps_and_for_counts_shares_the_weights():
     env, _, net = make()
     t_len, batch = 6, 8
     obs_seq, starts = [], []
@@ -115,7 +115,7 @@ def test_a_sequence_equals_its_steps_and_for_slots_shares_the_weights():
         stepped.append(features)
     sequence = net.encode_sequence(obs_seq, state, starts)
     assert torch.allclose(sequence, torch.stack(stepped), atol=TOL)
-    two = net.for_slots(2)
+    two = net.for_counts(6, 2)
     assert two.spec.num_slots == 2 and two.path_mean is net.path_mean
     assert outputs(two, obs_seq[-1])[2].shape == (batch, 2, 7)
 
@@ -191,7 +191,7 @@ def test_a_set_policy_exports_to_onnx_and_matches_torch():
     from uavrl.controllers.iot_planner import for_counts
     from uavrl.export import compare_outputs, export_graph, onnx_session, policy_graph
 
-    _, _, net = make(num_devices=10, num_channels=3)
+    _, _, net = make(num_devices=20, num_channels=5)  # trained on 20 slots, flown on 10
     policy, kwargs = for_counts(HybridPolicy(net), {}, 10, 3)
     graph = policy_graph(policy)
     assert graph.kind == "hybrid-set" and [i.name for i in graph.inputs] == ["obs", "h", "c"]

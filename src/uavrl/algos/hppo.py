@@ -323,13 +323,14 @@ class HybridPolicy:
     @property
     def any_counts(self) -> bool:
         """Whether the network flies any device and channel count (the set encoder)."""
-        return hasattr(self.net, "for_slots")
+        return hasattr(self.net, "for_counts")
 
-    def for_slots(self, num_slots: int) -> HybridPolicy:
-        """The same weights allocating ``num_slots`` channels (set encoder only)."""
+    def for_counts(self, num_devices: int, num_slots: int) -> HybridPolicy:
+        """The same weights for a task of ``num_devices`` devices and ``num_slots``
+        channels (set encoder only)."""
         if not self.any_counts:
-            raise ValueError("only a set-encoder policy can change its channel count")
-        return HybridPolicy(self.net.for_slots(num_slots), self.device)
+            raise ValueError("only a set-encoder policy can change its device and channel count")
+        return HybridPolicy(self.net.for_counts(num_devices, num_slots), self.device)
 
     def initial_state(self, num_envs: int):
         return self.net.initial_state(num_envs, self.device)

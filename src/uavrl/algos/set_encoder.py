@@ -128,8 +128,8 @@ class SetActorCritic(nn.Module):
     ``encode_sequence``, ``heads``, ``availability``, ``spec``.
 
     ``spec.num_slots`` is the channel count ``K`` it allocates (at most :data:`MAX_SLOTS`);
-    the device count is read from each observation, so ``spec.num_choices`` is only the
-    training task's. :meth:`for_slots` gives the same weights for another ``K``.
+    the device count is read from each observation, so ``spec.num_choices`` only names the
+    task's slot count. :meth:`for_counts` gives the same weights for another task.
     """
 
     def __init__(self, spec: HybridSpec, hidden: int, recurrent: bool, init_log_std: float,
@@ -156,14 +156,17 @@ class SetActorCritic(nn.Module):
         self.value = nn.Linear(hidden + 2 * embed, 1)
         orthogonal_init_(self.value, 1.0)
 
-    def for_slots(self, num_slots: int) -> SetActorCritic:
-        """The same network (shared parameters) allocating ``num_slots`` channels."""
+    def for_counts(self, num_devices: int, num_slots: int) -> SetActorCritic:
+        """The same network (shared parameters) for a task of ``num_devices`` device slots
+        and ``num_slots`` channels (its ``spec``; the weights do not depend on either)."""
         if not 1 <= num_slots <= MAX_SLOTS:
             raise ValueError(f"num_slots must be in [1, {MAX_SLOTS}], got {num_slots}")
+        if num_devices < 1:
+            raise ValueError(f"num_devices must be >= 1, got {num_devices}")
         view = SetActorCritic.__new__(SetActorCritic)
         nn.Module.__init__(view)
         view.__dict__.update({k: v for k, v in self.__dict__.items() if k != "spec"})
-        view.spec = HybridSpec(self.spec.path_dim, num_slots, self.spec.num_choices)
+        view.spec = HybridSpec(self.spec.path_dim, num_slots, num_devices)
         return view
 
     def initial_state(self, batch: int, device: torch.device | str = "cpu"):

@@ -126,7 +126,7 @@ def for_counts(
     and usable, in the count layout it reads."""
     kwargs = {k: v for k, v in env_kwargs.items() if k not in COUNT_FIELDS}
     kwargs |= {"num_devices": num_devices, "num_channels": num_channels, "count_features": True}
-    return policy.for_slots(num_channels), kwargs
+    return policy.for_counts(num_devices, num_channels), kwargs
 
 
 def adapt_checkpoint(policy, env_kwargs: dict[str, Any]) -> tuple[Any, dict[str, Any]]:
