@@ -42,8 +42,8 @@ actors' pre-tanh activations reach ~1e3 on random observations (3e-4 of float32 
 and the largest differences measured are 2.0e-5 (ddpg-linear, random observations) and
 1.0e-5 (ddpg-linear, in an episode); both runtimes are that far from a float64 evaluation
 (test_random_observations_match_torch checks it)."""
-SHIPPED = ["ddpg-greedy", "ddpg-landing", "ddpg-linear", "ddpg-sensing", "lstm-hppo",
-           "mlp-hppo", "ppo-sensing", "sac-sensing"]  # fmt: skip
+SHIPPED = ["ddpg-greedy", "ddpg-landing", "ddpg-linear", "ddpg-sensing", "iot-set",
+           "lstm-hppo", "mlp-hppo", "ppo-sensing", "sac-sensing"]  # fmt: skip
 PROTOCOL_SEED = {"urban-pursuit": "urban-pursuit", "runway-landing": "landing",
                  "iot-collection": "iot"}  # fmt: skip
 
@@ -184,7 +184,7 @@ def fly(ex: Exported, max_steps: int | None) -> tuple[int, float, bool]:
     return steps, worst, False
 
 
-IOT = ("ddpg-greedy", "lstm-hppo", "mlp-hppo")
+IOT = ("ddpg-greedy", "iot-set", "lstm-hppo", "mlp-hppo")
 # the IoT episodes end within 100 steps; urban pursuit's and the landing's run longer: their
 # first 100 (landing 30) steps here, whole episodes in the slow test below
 FIRST_STEPS = {"ddpg-landing": 30}
@@ -226,6 +226,16 @@ def test_io_names_shapes_and_metadata(exported):
         ),
         ("ddpg-greedy", {"obs": (["batch", 58], 1)},
          {"path": (["batch", 2], 1), "allocation": (["batch", 3], 7)}),
+        (
+            "iot-set",  # trained on 20 slots and 5 channels, flown on the line's 10 and 3
+            {"obs": (["batch", 69], 1), "h": (["batch", 128], 1), "c": (["batch", 128], 1)},
+            {
+                "path": (["batch", 2], 1),
+                "allocation": (["batch", 3], 7),
+                "h_out": (["batch", 128], 1),
+                "c_out": (["batch", 128], 1),
+            },
+        ),
     ):  # fmt: skip
         model = onnx.load(str(exported(name).result.path))
         assert model.opset_import[0].version == OPSET
