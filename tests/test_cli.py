@@ -172,3 +172,18 @@ def test_a_recipes_env_kwargs_beat_the_flags_defaults_and_given_flags_beat_the_r
     saved = json.loads((out / "checkpoint" / "config.json").read_text())["env_kwargs"]
     assert saved["num_devices"] == devices and saved["layout"] == layout
     assert saved["min_devices"] == 5 and saved["num_channels"] == 5 and saved["min_channels"] == 1
+
+
+def test_an_hppo_run_resumes_with_its_first_command_line(tmp_path):
+    """HPPO's config gets its action sizes from the env; the first command line (preset and
+    --set given) with --resume and more steps must match the checkpoint's config."""
+    out = tmp_path / "run"
+    first = ["train", "iot-collection", "--algo", "lstm-hppo", "--preset", "set",
+             "--num-devices", "6", "--env-set", "count_features=true", "--num-envs", "4",
+             "--no-progress", "--set",
+             "rollout_steps=16", "--out", str(out)]  # fmt: skip
+    assert main([*first, "--steps", "64"]) == 0
+    assert main([*first, "--steps", "128", "--resume", str(out)]) == 0
+    saved = json.loads((out / "checkpoint" / "config.json").read_text())
+    assert saved["step"] == 128 and saved["config"]["num_choices"] == 6
+    assert saved["config"]["set_encoder"] is True

@@ -481,6 +481,14 @@ def _resume_config(args: argparse.Namespace, task: TaskSpec, recipe, config: Any
             config = dataclasses.replace(saved, **overrides)
         except (TypeError, ValueError) as exc:
             raise UsageError(str(exc)) from None
+    # fields that training fills in from the env (HPPO's action sizes) are the checkpoint's
+    # where this command leaves them unknown, so the first run's command line still matches
+    filled = {
+        k: getattr(saved, k)
+        for k in getattr(type(config), "ENV_FIELDS", ())
+        if not getattr(config, k) and hasattr(saved, k)
+    }
+    config = dataclasses.replace(config, **filled) if filled else config
     now = json.loads(json.dumps(config_to_dict(config)))
     before = json.loads(json.dumps(config_to_dict(saved)))
     changed = [k for k in sorted(set(now) | set(before)) if k != "steps"

@@ -28,7 +28,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import torch
 from torch import nn
@@ -106,6 +106,9 @@ class HPPOConfig:
     """Allocation slots K; filled in from the env by train."""
     num_choices: int = 0
     """Items per slot C (without "none"); filled in from the env by train."""
+
+    ENV_FIELDS: ClassVar[tuple[str, ...]] = ("path_dim", "num_slots", "num_choices")
+    """Fields that train fills in from the env (0 until then)."""
 
     def __post_init__(self) -> None:
         check_config(
