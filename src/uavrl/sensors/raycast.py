@@ -640,37 +640,32 @@ def _checked_hv(
     )  # fmt: skip
 
 
-def _hv_numeric(
-    origins, plan, directions, box_min, box_max, box_active, max_range, arena_min, arena_max,
-    ground,
+def _numeric(
+    box_hits, origins, plan, directions, box_min, box_max, box_active, max_range, arena_min,
+    arena_max, ground,
 ) -> RaycastResult:  # fmt: skip
-    """The tensor work of :func:`raycast_hv` after its checks and its (host-side) plan."""
+    """The tensor work of :func:`raycast_hv` after its checks and its (host-side) plan, with
+    ``box_hits(origins, plan, box_min, box_max, box_active)`` for the nearest box entries."""
     n, r = origins.shape[0], directions.shape[0]
     if box_min.shape[1] == 0:
         building = torch.full((n, r), math.inf, dtype=origins.dtype, device=origins.device)
     else:
-        building = _shared_box_hits(origins, plan, box_min, box_max, box_active)
+        building = box_hits(origins, plan, box_min, box_max, box_active)
     return _finish(
         origins, directions, plan.zero, plan.inv, building, max_range, arena_min, arena_max,
         ground,
     )  # fmt: skip
 
 
-def _column_numeric(
-    origins, plan, directions, box_min, box_max, box_active, max_range, arena_min, arena_max,
-    ground,
-) -> RaycastResult:  # fmt: skip
-    """:func:`_hv_numeric` with :func:`_column_box_hits` (a :class:`_ColumnPlan`): the tensor
-    work that :func:`compiled_raycast_hv` compiles."""
-    n, r = origins.shape[0], directions.shape[0]
-    if box_min.shape[1] == 0:
-        building = torch.full((n, r), math.inf, dtype=origins.dtype, device=origins.device)
-    else:
-        building = _column_box_hits(origins, plan, box_min, box_max, box_active)
-    return _finish(
-        origins, directions, plan.zero, plan.inv, building, max_range, arena_min, arena_max,
-        ground,
-    )  # fmt: skip
+def _hv_numeric(*args) -> RaycastResult:
+    """:func:`_numeric` with the slab form (:func:`_shared_box_hits`, a :class:`_RayPlan`)."""
+    return _numeric(_shared_box_hits, *args)
+
+
+def _column_numeric(*args) -> RaycastResult:
+    """:func:`_numeric` with the column form (:func:`_column_box_hits`, a
+    :class:`_ColumnPlan`): the tensor work that :func:`compiled_raycast_hv` compiles."""
+    return _numeric(_column_box_hits, *args)
 
 
 def point_box_distance(

@@ -694,41 +694,54 @@ class IoTCollectionEnv(BatchedEnv):
             self.remaining_data[rows] = self.scene.data_bits[rows]
             self._reset_flight(rows)
             return
+        counts = None
         if cfg.min_devices > 0:
             counts = torch.randint(cfg.min_devices, n_dev + 1, (m,), generator=gen, device=dev)
-        else:
-            counts = torch.full((m,), n_dev, dtype=torch.long, device=dev)
         if cfg.min_channels > 0:
             channels = torch.randint(
                 cfg.min_channels, cfg.num_channels + 1, (m,), generator=gen, device=dev
             )
             self.usable_channels[rows] = channels
-        present = torch.arange(n_dev, device=dev)[None, :] < counts[:, None]
-        self.present[rows] = present
-        xy = torch.zeros(m, n_dev, 2, device=dev)
-        which = torch.zeros(m, dtype=torch.long, device=dev)
-        # one draw per device count present in the batch (in increasing order: reproducible),
-        # so a family's shape is spread over the devices that exist
-        for count in torch.unique(counts).tolist():
-            group = (counts == count).nonzero().squeeze(-1)
-            if self.layout in FAMILY_LAYOUTS or self.layout in FAMILY_MIXES:
-                drawn, kind = self._draw_families(group.numel(), count)
-            else:
-                drawn, kind = self._draw_line_layouts(group.numel(), count)
-            xy[group, :count] = drawn
-            which[group] = kind
-        # absent slots sit at the start corner (never available, no data)
-        xy = torch.where(present[..., None], xy, self.start_xy)
+        xy, which = self._draw_layouts(m, counts)
         jitter = cfg.layout_jitter * torch.randn(m, n_dev, 2, generator=gen, device=dev)
-        jitter = torch.where(present[..., None], jitter, 0.0)
-        self._place_devices(rows, (xy + jitter).clamp(0.0, size), which)
         volume = cfg.data_volume_min + (cfg.data_volume_max - cfg.data_volume_min) * torch.rand(
             m, n_dev, generator=gen, device=dev, dtype=torch.float64
         )
-        volume = torch.where(present, volume, 0.0)
+        if counts is not None:
+            present = torch.arange(n_dev, device=dev)[None, :] < counts[:, None]
+            self.present[rows] = present
+            # absent slots sit at the start corner (never available, no data)
+            xy = torch.where(present[..., None], xy, self.start_xy)
+            jitter = torch.where(present[..., None], jitter, 0.0)
+            volume = torch.where(present, volume, 0.0)
+        self._place_devices(rows, (xy + jitter).clamp(0.0, size), which)
         self.initial_data[rows] = volume
         self.remaining_data[rows] = volume
         self._reset_flight(rows)
+
+    def _draw_layouts(
+        self, m: int, counts: torch.Tensor | None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Device positions (m, D, 2) m before jitter and the layout index of ``m`` episodes;
+        with ``counts`` (m,), episode ``i`` has its first ``counts[i]`` slots laid out (one
+        draw per count in the batch, in increasing order: reproducible), so a family's shape
+        is spread over the devices that exist; the other slots are left at 0."""
+        draw = (
+            self._draw_families
+            if self.layout in FAMILY_LAYOUTS or self.layout in FAMILY_MIXES
+            else self._draw_line_layouts
+        )
+        n_dev, dev = self.config.num_devices, self.device
+        if counts is None:
+            return draw(m, n_dev)
+        xy = torch.zeros(m, n_dev, 2, device=dev)
+        which = torch.zeros(m, dtype=torch.long, device=dev)
+        for count in torch.unique(counts).tolist():
+            group = (counts == count).nonzero().squeeze(-1)
+            drawn, kind = draw(group.numel(), count)
+            xy[group, :count] = drawn
+            which[group] = kind
+        return xy, which
 
     def _draw_line_layouts(self, m: int, count: int) -> tuple[torch.Tensor, torch.Tensor]:
         """A-D, random or mixed: positions (m, count, 2) m before jitter and the layout index
