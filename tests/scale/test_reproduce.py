@@ -145,7 +145,7 @@ def _parse(argv: list[str]) -> argparse.Namespace:
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
-        (["nope"], "unknown line 'nope'; known: urban-pursuit, attitude-tracking"),
+        (["nope"], "unknown line 'nope'; known: urban-pursuit, attitude-tracking, runway-"),
         ([LINE, "--seeds", "0"], "--seeds must be in [1, 100]"),
         ([LINE, "--eval-only", "--seeds", "11"], "--seeds must be in [1, 10]"),
         ([LINE, "--budget-steps", "0"], "--budget-steps must be >= 1"),
@@ -224,8 +224,29 @@ def test_flatten_numbers_keeps_numbers_only():
 
 def test_all_with_eval_only_skips_lines_without_a_shipped_policy():
     lines, notes = rep.resolve_lines("all", eval_only=True)
-    assert lines == ["urban-pursuit", "iot-collection"]
+    assert lines == ["urban-pursuit", "runway-landing", "iot-collection"]
     assert notes == ["attitude-tracking: skipped (--eval-only and no shipped policy)"]
     assert rep.resolve_lines("all", eval_only=False)[0] == [
-        "urban-pursuit", "attitude-tracking", "iot-collection"
+        "urban-pursuit", "attitude-tracking", "runway-landing", "iot-collection"
     ]  # fmt: skip
+
+
+def test_every_line_is_declared_by_its_task_and_names_what_exists():
+    from uavrl.algos import ALGORITHMS
+    from uavrl.eval.policies import shipped_names
+    from uavrl.tasks.registry import all_tasks, get_task
+
+    declared = [t.name for t in all_tasks() if t.reproduce is not None]
+    assert rep.line_names() == declared == [t.name for t in all_tasks()]  # every line has one
+    for name in declared:
+        line = rep.line_recipe(name)
+        assert line.recipe in get_task(name).recipes
+        assert line.shipped is None or line.shipped in shipped_names(name)
+        assert line.headline, name
+        config = rep._train_config(name, 1, line.steps, ())  # the overrides are real fields
+        algorithm = get_task(name).recipes[line.recipe].algorithm
+        assert type(config) is type(ALGORITHMS[algorithm].make_config(None))
+        if line.demonstrator is not None:
+            assert get_task(name).find_baseline(line.demonstrator) is not None
+    with pytest.raises(ValueError, match="unknown line 'nope'"):
+        rep.line_recipe("nope")

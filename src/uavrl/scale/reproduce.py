@@ -2,7 +2,8 @@
 protocol on each, one report with the mean and a 95 % confidence interval across seeds beside
 the line's current table and published figures.
 
-A *trial* is one seed of one line: train the line's recipe (:data:`LINES`) with that training
+A *trial* is one seed of one line: train the line's recipe (the task's
+:attr:`~uavrl.tasks.registry.TaskSpec.reproduce`) with that training
 seed (``--budget-steps`` scales the run down), then run the task's evaluation protocol
 (:meth:`uavrl.tasks.registry.TaskSpec.evaluation_protocol`, its default flags or
 ``--eval-args``) on the final checkpoint. With ``--eval-only`` nothing is trained: the line's
@@ -14,9 +15,10 @@ is then over evaluation scenes, not training seeds).
 Each trial writes ``OUT/trials/<id>/result.json`` atomically (a temporary file renamed into
 place) when it has finished; the id holds the line, mode, seed and a hash of every setting
 that changes the numbers. ``reproduce`` started again with the same ``--out`` skips every
-trial whose ``result.json`` is there and runs only the rest (a trial interrupted mid-run is
-started again from scratch). A trial that fails is reported with its error in the report and
-in ``OUT/trials/<id>/error.json``; the others go on, and the next run retries it.
+trial whose ``result.json`` is there and runs only the rest; a trial interrupted mid-training
+continues from the last checkpoint its run folder holds (``resumed_from_step`` in its
+result). A trial that fails is reported with its error in the report and in
+``OUT/trials/<id>/error.json``; the others go on, and the next run retries it.
 
 Trials run on a backend (:mod:`uavrl.scale.backends`): a local process pool (default) or Ray.
 """
@@ -36,12 +38,13 @@ import shutil
 import sys
 import time
 from collections.abc import Iterator, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from uavrl.scale.backends import BACKENDS, Resources, default_gpus_per_trial, make_backend
 from uavrl.scale.stats import mean_ci
+from uavrl.tasks.registry import ReproduceRecipe
 
 MAX_SEEDS = 100
 MAX_EVAL_REPLICATES = 10
@@ -53,117 +56,26 @@ FIRST_TRAINING_SEED = 1
 """Training seeds are 1..K (the shipped policies were trained with seed 1)."""
 
 
-@dataclass(frozen=True)
-class Headline:
-    """One number of a line's headline table, read from the protocol's JSON of one method."""
-
-    key: str
-    """``/``-joined path into the method's JSON (``success_per_20/40/mean``)."""
-    label: str
-    scale: float = 1.0
-    """Multiplies the JSON value (e.g. 100 for a fraction shown in percent)."""
-    current: float | None = None
-    """The number in the current table (docs/results.md) for the shipped policy."""
-    published: float | None = None
-    """The line's published number (the paper's table), where there is one."""
-
-
-@dataclass(frozen=True)
-class Line:
-    """What ``reproduce`` needs to know about one research line.
-
-    This belongs in the task's :class:`~uavrl.tasks.registry.TaskSpec` (a ``reproduce``
-    field) once the registry grows one; until then it lives here, one entry per line."""
-
-    task: str
-    recipe: str
-    """Key of the task's ``recipes`` (``uavrl train TASK --algo RECIPE``)."""
-    shipped: str | None
-    """The shipped policy the recipe produced (``--eval-only``), None if none is shipped."""
-    num_envs: int
-    steps: int
-    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
-    """Task flags of the shipped command (besides the recipe's own env kwargs)."""
-    config_overrides: Mapping[str, Any] = field(default_factory=dict)
-    """``--set`` values of the shipped command."""
-    command: str = ""
-    """The command that trained the shipped policy (shown in the report)."""
-    headline: tuple[Headline, ...] = ()
-    source: str = "docs/results.md"
-    note: str = ""
-
-
-_URBAN_CURRENT = {0: 20.0, 20: 19.1, 40: 18.8, 60: 18.1, 80: 18.7, 100: 17.4}
-_URBAN_PUBLISHED = {20: 16.6, 40: 15.2, 60: 9.9, 80: 8.6, 100: 7.3}
-_IOT_CURRENT = {"A": 97.2, "B": 94.0, "C": 95.2, "D": 94.5}
-
-LINES: dict[str, Line] = {
-    "urban-pursuit": Line(
-        task="urban-pursuit",
-        recipe="ddpg",
-        shipped="ddpg-sensing",
-        num_envs=16,
-        steps=1_300_000,
-        env_kwargs={"randomize_density": True},
-        command="uavrl train urban-pursuit --algo ddpg --preset tuned --num-envs 16 "
-        "--steps 1300000 --seed 1 --randomize-density",
-        headline=tuple(
-            Headline(
-                f"success_per_20/{d}/mean",
-                f"successes / 20 at {d} %",
-                current=_URBAN_CURRENT[d],
-                published=_URBAN_PUBLISHED.get(d),
-            )
-            for d in (0, 20, 40, 60, 80, 100)
-        ),
-        note="Published: sensing DDPG, IEEE Access 2024, Tables 3-4 (mean of 10 rounds).",
-    ),
-    "attitude-tracking": Line(
-        task="attitude-tracking",
-        recipe="esb-cpo",
-        shipped=None,
-        num_envs=16,
-        steps=5_000_000,
-        command="uavrl train attitude-tracking --algo esb-cpo (preset paper)",
-        headline=(
-            Headline("changes/nominal/total", "score / 100, nominal", current=93.1),
-            Headline("changes/nominal/mean_episode_cost", "mean episode cost, nominal"),
-            Headline("changes/nominal/cost_violation_rate", "cost violation rate, nominal"),
-        ),
-        note="No ESB-CPO policy is shipped yet; 'current' is the PID autopilot's score "
-        "(docs/results.md), the line's reference controller.",
-    ),
-    "iot-collection": Line(
-        task="iot-collection",
-        recipe="lstm-hppo",
-        shipped="lstm-hppo",
-        num_envs=64,
-        steps=5_000_000,
-        env_kwargs={"energy_penalty": 0.5},
-        command="uavrl train iot-collection --algo lstm-hppo --num-envs 64 --steps 4000000 "
-        "--seed 1, then resumed to 5000000 with --env-set energy_penalty=0.5",
-        headline=tuple(
-            Headline(
-                f"layouts/{layout}/data_fraction",
-                f"data collected % layout {layout}",
-                scale=100.0,
-                current=_IOT_CURRENT[layout],
-            )
-            for layout in "ABCD"
-        )
-        + (Headline("layouts/A/reached_destination", "destination reached % (A)", 100.0, 100.0),),
-        note="The shipped policy was trained 4M steps and fine-tuned to 5M with energy_penalty "
-        "0.5; a reproduce trial trains one 5M-step run with energy_penalty 0.5 throughout.",
-    ),
-}
-
-
 # ---------------------------------------------------------------------- inputs
 def line_names() -> list[str]:
-    """Lines ``reproduce`` offers, in the order of the research lines."""
+    """Lines ``reproduce`` offers (the tasks whose spec has a ``reproduce`` recipe), in the
+    order of the research lines."""
+    from uavrl.tasks.registry import all_tasks
+
+    return [spec.name for spec in all_tasks() if spec.reproduce is not None]
+
+
+def line_recipe(name: str) -> ReproduceRecipe:
+    """The reproduce recipe of line ``name`` (a task name)."""
     from uavrl.tasks.registry import get_task
 
-    return sorted(LINES, key=lambda name: get_task(LINES[name].task).line)
+    try:
+        recipe = get_task(name).reproduce
+    except ValueError:
+        recipe = None
+    if recipe is None:
+        raise ValueError(f"unknown line {name!r}; known: {', '.join(line_names())}, all")
+    return recipe
 
 
 def resolve_lines(name: str, eval_only: bool) -> tuple[list[str], list[str]]:
@@ -173,13 +85,13 @@ def resolve_lines(name: str, eval_only: bool) -> tuple[list[str], list[str]]:
     known = line_names()
     if name == "all":
         chosen = known
-    elif name in LINES:
+    elif name in known:
         chosen = [name]
     else:
         raise ValueError(f"unknown line {name!r}; known: {', '.join(known)}, all")
     notes = []
     if eval_only:
-        missing = [n for n in chosen if LINES[n].shipped is None]
+        missing = [n for n in chosen if line_recipe(n).shipped is None]
         if missing and name != "all":
             raise ValueError(
                 f"--eval-only: line {name!r} ships no trained policy yet; run it without "
@@ -267,13 +179,14 @@ def _protocol_config(task_name: str, eval_args: str, device: str) -> Any:
         raise ValueError(f"--eval-args: {exc}") from None
 
 
-def _train_config(line: Line, seed: int, steps: int, sets: tuple[str, ...]) -> Any:
+def _train_config(name: str, seed: int, steps: int, sets: tuple[str, ...]) -> Any:
     """The recipe's config with the line's overrides, ``--set`` values, ``seed`` and ``steps``."""
     from uavrl.algos import ALGORITHMS
     from uavrl.core.config import parse_field_value
     from uavrl.tasks.registry import get_task
 
-    recipe = get_task(line.task).recipes[line.recipe]
+    line = line_recipe(name)
+    recipe = get_task(name).recipes[line.recipe]
     config = ALGORITHMS[recipe.algorithm].make_config(recipe.preset)
     overrides: dict[str, Any] = dict(line.config_overrides)
     for item in sets:
@@ -294,10 +207,11 @@ def _train_config(line: Line, seed: int, steps: int, sets: tuple[str, ...]) -> A
         raise ValueError(f"--set: {exc}") from None
 
 
-def _env_kwargs(line: Line) -> dict[str, Any]:
+def _env_kwargs(name: str) -> dict[str, Any]:
     from uavrl.tasks.registry import get_task
 
-    task = get_task(line.task)
+    line = line_recipe(name)
+    task = get_task(name)
     return {**task.recipes[line.recipe].env_kwargs, **line.env_kwargs}
 
 
@@ -307,11 +221,11 @@ def build_specs(options: ReproduceOptions, lines: list[str]) -> list[dict[str, A
     out = Path(options.out).resolve()
     specs = []
     for name in lines:
-        line = LINES[name]
-        _protocol_config(line.task, options.eval_args, options.device)  # bad flags: now
+        line = line_recipe(name)
+        _protocol_config(name, options.eval_args, options.device)  # bad flags: now
         steps = options.budget_steps or line.steps
         if not options.eval_only:
-            _train_config(line, FIRST_TRAINING_SEED, steps, options.sets)
+            _train_config(name, FIRST_TRAINING_SEED, steps, options.sets)
         for k in range(options.seeds):
             seed = k if options.eval_only else FIRST_TRAINING_SEED + k
             settings = {
@@ -383,50 +297,96 @@ def shifted_evaluation_seeds(protocol: Any, offset: int) -> Iterator[None]:
         module.evaluation_seed = original
 
 
+def _resumable_checkpoint(run_dir: Path) -> Path | None:
+    """The checkpoint an interrupted attempt of a trial left in ``run_dir`` (the trainer
+    checkpoints every ``checkpoint_every`` steps and when interrupted; at ``steps`` or beyond,
+    the attempt was cut during its evaluation); None: start the trial from scratch (the
+    partial folder is removed)."""
+    from uavrl.algos.checkpoint import (
+        TRAIN_STATE_FILE,
+        load_checkpoint_metadata,
+        recover_checkpoint,
+    )
+    from uavrl.algos.training import CHECKPOINT_DIR
+
+    checkpoint = run_dir / CHECKPOINT_DIR
+    if run_dir.is_dir():
+        recover_checkpoint(checkpoint)
+        try:
+            step = int(load_checkpoint_metadata(checkpoint)["step"])
+            if (checkpoint / TRAIN_STATE_FILE).is_file() and step > 0:
+                return checkpoint
+        except Exception:  # noqa: BLE001 - no checkpoint, or one cut short: start again
+            pass
+        shutil.rmtree(run_dir)
+    return None
+
+
+def _train_trial(
+    spec: Mapping[str, Any], line: ReproduceRecipe, task: Any, run_dir: Path
+) -> dict[str, Any]:
+    """Train the line's recipe for one trial into ``run_dir``, continuing an interrupted
+    attempt from its checkpoint; returns the trial's training facts."""
+    from uavrl.algos import ALGORITHMS
+    from uavrl.algos.checkpoint import load_checkpoint_metadata
+
+    recipe = task.recipes[line.recipe]
+    train_config = _train_config(task.name, spec["seed"], spec["steps"], tuple(spec["sets"]))
+    env_kwargs = _env_kwargs(task.name)
+    resume = _resumable_checkpoint(run_dir)
+    resumed_from = None if resume is None else int(load_checkpoint_metadata(resume)["step"])
+    if resumed_from is not None and resumed_from >= spec["steps"]:  # trained, not evaluated
+        return {"env_steps": resumed_from, "train_wall_s": None, "checkpoint": str(resume),
+                "resumed_from_step": resumed_from}  # fmt: skip
+    env = task.make_env(num_envs=spec["num_envs"], device=spec["device"], **env_kwargs)
+    extra = {}
+    if line.demonstrator is not None:
+        from uavrl.algos.off_policy import Demonstrator
+        from uavrl.eval.policies import resolve_policy
+
+        guide = resolve_policy(line.demonstrator, task.name, spec["device"], env_kwargs=env_kwargs)
+        extra["demonstrator"] = Demonstrator(guide.policy, line.demonstrator_noise)
+    result = ALGORITHMS[recipe.algorithm].train(
+        env,
+        train_config,
+        out_dir=run_dir,
+        progress=False,
+        resume_from=resume,
+        env_id=task.env_id,
+        env_kwargs=env_kwargs,
+        **extra,
+    )
+    return {
+        "env_steps": result.env_steps,
+        "train_wall_s": result.wall_time_s,
+        "checkpoint": str(result.checkpoint),
+        "resumed_from_step": resumed_from,
+    }
+
+
 def run_trial(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one trial (in a worker): train (or take the shipped policy), evaluate, write
     ``result.json`` atomically; returns the result. Already finished: returns the file."""
     done = result_path(spec)
     if done.is_file():
         return json.loads(done.read_text("utf-8"))
-    from uavrl.algos import ALGORITHMS
     from uavrl.eval.policies import resolve_policy
     from uavrl.tasks.registry import get_task
 
     start = time.perf_counter()
-    line = LINES[spec["line"]]
-    task = get_task(line.task)
+    line = line_recipe(spec["line"])
+    task = get_task(spec["line"])
     trial_dir = Path(spec["dir"])
     trial_dir.mkdir(parents=True, exist_ok=True)
     (trial_dir / "error.json").unlink(missing_ok=True)
     if spec.get("fail"):  # tests: a trial that fails before any work
         raise RuntimeError(str(spec["fail"]))
     protocol = task.evaluation_protocol()
-    config = _protocol_config(line.task, spec["eval_args"], spec["device"])
+    config = _protocol_config(task.name, spec["eval_args"], spec["device"])
     train_info: dict[str, Any] = {}
     if spec["mode"] == "train":
-        run_dir = trial_dir / "run"
-        if run_dir.exists():  # an interrupted attempt: start the trial again
-            shutil.rmtree(run_dir)
-        recipe = task.recipes[line.recipe]
-        train_config = _train_config(line, spec["seed"], spec["steps"], tuple(spec["sets"]))
-        env_kwargs = _env_kwargs(line)
-        env = task.make_env(num_envs=spec["num_envs"], device=spec["device"], **env_kwargs)
-        result = ALGORITHMS[recipe.algorithm].train(
-            env,
-            train_config,
-            out_dir=run_dir,
-            progress=False,
-            resume_from=None,
-            env_id=task.env_id,
-            env_kwargs=env_kwargs,
-        )
-        policy_spec = str(result.checkpoint)
-        train_info = {
-            "env_steps": result.env_steps,
-            "train_wall_s": result.wall_time_s,
-            "checkpoint": policy_spec,
-        }
+        train_info = _train_trial(spec, line, task, trial_dir / "run")
+        policy_spec = train_info["checkpoint"]
         offset = 0
     else:
         policy_spec = f"shipped:{spec['policy']}"
@@ -521,7 +481,7 @@ def summarize(
     headline metrics beside the current table's and the published numbers."""
     out: dict[str, Any] = {}
     for name in lines:
-        line = LINES[name]
+        line = line_recipe(name)
         ok = [results[s["id"]] for s in specs if s["line"] == name
               and results.get(s["id"], {}).get("status") == "ok"]  # fmt: skip
         keys = sorted({k for r in ok for k in r["metrics"]})
@@ -534,7 +494,7 @@ def summarize(
                              "values": [r["metrics"].get(h.key, math.nan) * h.scale for r in ok],
                              **stats})  # fmt: skip
         out[name] = {
-            "task": line.task,
+            "task": name,
             "recipe": line.recipe,
             "mode": "eval-only" if options.eval_only else "train",
             "policy": f"shipped:{line.shipped}" if options.eval_only else None,
@@ -576,7 +536,7 @@ def write_report(
     rows = []
     for name in lines:
         s = summary[name]
-        line = LINES[name]
+        line = line_recipe(name)
         steps = "" if s["steps"] is None else f", {s['steps']:,} env steps per seed"
         md += [
             f"## {name}",
@@ -675,7 +635,7 @@ def add_reproduce_parser(subparsers) -> argparse.ArgumentParser:
         help="a line's recipe over K seeds with its protocol: mean and 95 %% CI per number",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("line", help="urban-pursuit, attitude-tracking, iot-collection or all")
+    p.add_argument("line", help=f"{', '.join(line_names())} or all")
     p.add_argument(
         "--seeds", type=int, default=5, help="training seeds 1..K (eval-only: replicates)"
     )

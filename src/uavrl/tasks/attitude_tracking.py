@@ -133,7 +133,15 @@ from uavrl.physics.fixed_wing import (
 from uavrl.physics.rotations import quat_to_euler, quat_to_rotation_matrix
 from uavrl.physics.trim import TrimTable
 from uavrl.physics.wind import DrydenState, TurbulenceLevel, dryden_reset, dryden_step
-from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
+from uavrl.tasks.registry import (
+    Baseline,
+    Headline,
+    ReproduceRecipe,
+    TaskOption,
+    TaskSpec,
+    TrainRecipe,
+    register,
+)
 
 ENV_ID = "uavrl/AttitudeTracking-v0"
 COMPILE_KERNELS = {"compile_physics": "fixed_wing_physics"}
@@ -881,5 +889,19 @@ TASK = register(
         evaluation="uavrl.eval.attitude_score:PROTOCOL",
         viewer="uavrl.viewer.tasks:AttitudeTrackingTask",
         protocol_kwargs=("change",),
+        reproduce=ReproduceRecipe(
+            recipe="esb-cpo",
+            shipped=None,
+            num_envs=16,
+            steps=5_000_000,
+            command="uavrl train attitude-tracking --algo esb-cpo (preset paper)",
+            headline=(
+                Headline("changes/nominal/total", "score / 100, nominal", current=93.1),
+                Headline("changes/nominal/mean_episode_cost", "mean episode cost, nominal"),
+                Headline("changes/nominal/cost_violation_rate", "cost violation rate, nominal"),
+            ),
+            note="No ESB-CPO policy is shipped yet; 'current' is the PID autopilot's score "
+            "(docs/results.md), the line's reference controller.",
+        ),
     )
 )

@@ -152,7 +152,15 @@ from uavrl.tasks.iot_layouts import (
     Family,
     sample_family,
 )
-from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
+from uavrl.tasks.registry import (
+    Baseline,
+    Headline,
+    ReproduceRecipe,
+    TaskOption,
+    TaskSpec,
+    TrainRecipe,
+    register,
+)
 
 ENV_ID = "uavrl/IoTCollection-v0"
 GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))
@@ -1006,5 +1014,31 @@ TASK = register(
         viewer="uavrl.viewer.tasks:IoTCollectionTask",
         protocol_kwargs=("layout",),
         adapt_checkpoint="uavrl.controllers.iot_planner:adapt_checkpoint",
+        reproduce=ReproduceRecipe(
+            recipe="lstm-hppo",
+            shipped="lstm-hppo",
+            num_envs=64,
+            steps=5_000_000,
+            env_kwargs={"energy_penalty": 0.5},
+            command="uavrl train iot-collection --algo lstm-hppo --num-envs 64 --steps 4000000 "
+            "--seed 1, then resumed to 5000000 with --env-set energy_penalty=0.5",
+            headline=tuple(
+                Headline(
+                    f"layouts/{layout}/data_fraction",
+                    f"data collected % layout {layout}",
+                    scale=100.0,
+                    current=current,
+                )
+                for layout, current in zip("ABCD", (97.2, 94.0, 95.2, 94.5), strict=True)
+            )
+            + (
+                Headline(
+                    "layouts/A/reached_destination", "destination reached % (A)", 100.0, 100.0
+                ),
+            ),
+            note="The shipped policy was trained 4M steps and fine-tuned to 5M with "
+            "energy_penalty 0.5; a reproduce trial trains one 5M-step run with energy_penalty "
+            "0.5 throughout.",
+        ),
     )
 )

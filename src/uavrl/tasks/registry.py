@@ -90,6 +90,51 @@ class TrainRecipe:
 
 
 @dataclass(frozen=True)
+class Headline:
+    """One number of a line's headline table, read from the evaluation protocol's JSON of one
+    method (``uavrl reproduce`` shows it beside the current table and the published figure)."""
+
+    key: str
+    """``/``-joined path into the method's JSON (``success_per_20/40/mean``)."""
+    label: str
+    scale: float = 1.0
+    """Multiplies the JSON value (e.g. 100 for a fraction shown in percent)."""
+    current: float | None = None
+    """The number in the current table (docs/results.md) for the shipped policy."""
+    published: float | None = None
+    """The line's published number (the paper's table), where there is one."""
+
+
+@dataclass(frozen=True)
+class ReproduceRecipe:
+    """What ``uavrl reproduce LINE`` runs for the research line of this task: the command that
+    trained the shipped policy (a recipe of :attr:`TaskSpec.recipes` with its settings), and
+    the numbers of the line's table that the report puts beside the current and published
+    ones."""
+
+    recipe: str
+    """Key of the task's ``recipes`` (``uavrl train TASK --algo RECIPE``)."""
+    shipped: str | None
+    """The shipped policy the recipe produced (``--eval-only``), None if none is shipped."""
+    num_envs: int
+    steps: int
+    env_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    """Task flags of the shipped command (besides the recipe's own env kwargs)."""
+    config_overrides: Mapping[str, Any] = field(default_factory=dict)
+    """``--set`` values of the shipped command."""
+    demonstrator: str | None = None
+    """``--demonstrator``: the baseline that flies the warm-up and labels the transitions."""
+    demonstrator_noise: float = 0.0
+    """``--demonstrator-noise`` (std of the Gaussian noise on the demonstrator's actions)."""
+    command: str = ""
+    """The command that trained the shipped policy (shown in the report)."""
+    headline: tuple[Headline, ...] = ()
+    source: str = "docs/results.md"
+    """Where the current table is."""
+    note: str = ""
+
+
+@dataclass(frozen=True)
 class TaskSpec:
     """Everything the rest of uavrl needs to know about one task.
 
@@ -135,6 +180,8 @@ class TaskSpec:
     """``"module:callable"``; ``callable(policy, env_kwargs) -> (policy, env_kwargs)`` turns a
     loaded checkpoint into the policy the task's protocols fly (e.g. adds the greedy channel
     allocation of a path-only IoT policy); None: as loaded."""
+    reproduce: ReproduceRecipe | None = None
+    """The line's recipe for ``uavrl reproduce`` (None: the command does not offer the task)."""
 
     # ------------------------------------------------------------------ construction
     def make_env(self, num_envs: int = 1, device: Any = "cpu", **kwargs: Any):

@@ -131,7 +131,15 @@ from uavrl.physics.rotations import quat_to_euler, quat_to_rotation_matrix
 from uavrl.physics.trim import TrimTable
 from uavrl.physics.wind import DrydenState, TurbulenceLevel, dryden_reset, dryden_step
 from uavrl.sensors.camera import CameraConfig, FrameStack, RunwayWorld, compiled_render, render
-from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
+from uavrl.tasks.registry import (
+    Baseline,
+    Headline,
+    ReproduceRecipe,
+    TaskOption,
+    TaskSpec,
+    TrainRecipe,
+    register,
+)
 
 ENV_ID = "uavrl/RunwayLanding-v0"
 COMPILE_KERNELS = {"compile_physics": "fixed_wing_physics", "compile_camera": "camera"}
@@ -923,5 +931,42 @@ TASK = register(
         evaluation="uavrl.eval.runway_landing:PROTOCOL",
         viewer="uavrl.viewer.tasks:RunwayLandingTask",
         protocol_kwargs=("case", "compile_physics", "compile_camera"),
+        reproduce=ReproduceRecipe(
+            recipe="ddpg",
+            shipped="ddpg-landing",
+            num_envs=64,
+            steps=1_000_000,
+            config_overrides={
+                "learning_starts": 50_000,
+                "buffer_size": 200_000,
+                "updates_per_step": 2.0,
+                "noise_sigma": 0.1,
+                "bc_weight": 4.0,
+            },
+            demonstrator="autoland",
+            demonstrator_noise=0.1,
+            command="uavrl train runway-landing --algo ddpg --steps 1200000 --num-envs 64 "
+            "--seed 1 --demonstrator autoland --demonstrator-noise 0.1 --env-set "
+            "compile_physics=true --env-set compile_camera=true --set learning_starts=50000 "
+            "--set buffer_size=200000 --set updates_per_step=2 --set noise_sigma=0.1 "
+            "--set bc_weight=4 (the 1.0M-step snapshot is shipped)",
+            headline=tuple(
+                item
+                for case in "123"
+                for item in (
+                    Headline(f"cases/{case}/success_rate", f"success % case {case}", 100.0, 100.0),
+                    Headline(
+                        f"cases/{case}/lateral_error_m_median",
+                        f"touchdown lateral error m, median, case {case}",
+                        current=0.42,
+                    ),
+                )
+            ),
+            note="The shipped policy is the 1.0M-step snapshot of a 1.2M-step run, chosen on "
+            "validation seeds; a reproduce trial trains 1.0M steps and scores its last "
+            "checkpoint. Physics and camera compile under --compile auto's rule (64 envs: "
+            "eager); the shipped run compiled both, which changes only the last float bits. "
+            "The line's paper gives no success rate to compare with.",
+        ),
     )
 )

@@ -83,7 +83,15 @@ from uavrl.sensors.raycast import (
     raycast_hv,
 )
 from uavrl.tasks.city import CityLayout, place_buildings
-from uavrl.tasks.registry import Baseline, TaskOption, TaskSpec, TrainRecipe, register
+from uavrl.tasks.registry import (
+    Baseline,
+    Headline,
+    ReproduceRecipe,
+    TaskOption,
+    TaskSpec,
+    TrainRecipe,
+    register,
+)
 
 ENV_ID = "uavrl/UrbanPursuit-v0"
 COMPILE_KERNELS = {"compile_physics": "quadrotor_physics", "compile_sensors": "raycast"}
@@ -567,5 +575,31 @@ TASK = register(
         evaluation="uavrl.eval.urban_pursuit:PROTOCOL",
         viewer="uavrl.viewer.tasks:UrbanPursuitTask",
         protocol_kwargs=("density", "randomize_density"),
+        reproduce=ReproduceRecipe(
+            recipe="ddpg",
+            shipped="ddpg-sensing",
+            num_envs=16,
+            steps=1_300_000,
+            env_kwargs={"randomize_density": True},
+            command="uavrl train urban-pursuit --algo ddpg --preset tuned --num-envs 16 "
+            "--steps 1300000 --seed 1 --randomize-density",
+            headline=tuple(
+                Headline(
+                    f"success_per_20/{density}/mean",
+                    f"successes / 20 at {density} %",
+                    current=current,
+                    published=published,
+                )
+                for density, current, published in (
+                    (0, 20.0, None),
+                    (20, 19.1, 16.6),
+                    (40, 18.8, 15.2),
+                    (60, 18.1, 9.9),
+                    (80, 18.7, 8.6),
+                    (100, 17.4, 7.3),
+                )
+            ),
+            note="Published: sensing DDPG, IEEE Access 2024, Tables 3-4 (mean of 10 rounds).",
+        ),
     )
 )
