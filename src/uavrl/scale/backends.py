@@ -8,7 +8,10 @@ others.
 
 * :class:`LocalBackend`: ``concurrent.futures.ProcessPoolExecutor`` with the ``spawn`` start
   method (a fresh interpreter per worker: no forked torch threads), ``cpus // cpus_per_trial``
-  workers.
+  workers. The workers never outlive the driver: a driver that is interrupted (Ctrl-C,
+  SIGTERM) stops them, and a worker whose driver died (SIGKILL, out of memory) stops itself
+  (:func:`_worker_init`); a stopped trial writes its checkpoint first, so the next run
+  continues it.
 * :class:`RayBackend`: ``ray.init()`` with ``num_cpus=cpus`` on this machine (loopback only:
   :func:`import_ray`),
   or ``address="auto"|"HOST:PORT"`` to join a running cluster; each trial is a Ray task
@@ -22,10 +25,14 @@ work, under both backends, so that the same spec gives the same numbers under ei
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import os
+import signal
 import socket
 import sys
+import threading
+import time
 import traceback
 from collections.abc import Callable, Iterable
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -36,6 +43,11 @@ BACKENDS = ("local", "ray")
 LOOPBACK_ENV = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 """Set to ``0`` before Ray is first imported, Ray binds a runtime it starts to 127.0.0.1 (it
 otherwise resolves even ``_node_ip_address="127.0.0.1"`` to the machine's external address)."""
+ORPHAN_POLL_S = 0.5
+"""How often a local worker checks that its driver is alive."""
+ORPHAN_GRACE_S = 60.0
+"""How long an orphaned worker's trial may take to write its checkpoint before the worker
+exits regardless."""
 ADDRESS_TIMEOUT_S = 3.0
 """How long ``--address HOST:PORT`` may take to accept a TCP connection before it is called
 unreachable."""
@@ -118,11 +130,19 @@ def pin_threads(cpus: int) -> None:
     torch.set_num_threads(max(1, int(cpus)))
 
 
+_driver_pid: int | None = None
+"""In a local worker: the pid of the driver that started it (:func:`_worker_init`)."""
+
+
 def _guarded(trial_fn: Callable[[dict], dict], spec: dict, cpus: int) -> dict:
     """``trial_fn(spec)`` with threads pinned; an exception becomes an error result."""
     try:
         pin_threads(cpus)
         return trial_fn(spec)
+    except KeyboardInterrupt:
+        if _driver_pid is not None and os.getppid() != _driver_pid:
+            os._exit(1)  # orphaned and stopped: its checkpoint is written, nobody waits
+        raise
     except Exception as exc:  # noqa: BLE001 - a trial's failure is reported, not raised
         return {
             "id": spec.get("id"),
@@ -130,6 +150,53 @@ def _guarded(trial_fn: Callable[[dict], dict], spec: dict, cpus: int) -> dict:
             "error": f"{type(exc).__name__}: {exc}",
             "traceback": traceback.format_exc(),
         }
+
+
+def _stop_trial(signum: int, frame: object) -> None:
+    """SIGTERM in a local worker: stop the trial as Ctrl-C stops ``uavrl train`` (the trainer
+    writes its checkpoint, then the exception ends the trial); once only, so that a second
+    signal cannot cut that checkpoint short."""
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    raise KeyboardInterrupt
+
+
+def _watch_driver(driver_pid: int) -> None:
+    """In a local worker: once the driver is gone (the worker re-parented), stop the trial
+    and exit after :data:`ORPHAN_GRACE_S` at the latest."""
+    while os.getppid() == driver_pid:
+        time.sleep(ORPHAN_POLL_S)
+    os.kill(os.getpid(), signal.SIGTERM)
+    time.sleep(ORPHAN_GRACE_S)
+    os._exit(1)
+
+
+def _worker_init(driver_pid: int) -> None:
+    """Initializer of a local worker. A terminal's Ctrl-C reaches the whole process group;
+    workers ignore SIGINT and let the driver stop them with SIGTERM (once), so a trial is
+    stopped exactly once and has time to checkpoint."""
+    global _driver_pid
+    _driver_pid = driver_pid
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _stop_trial)
+    threading.Thread(target=_watch_driver, args=(driver_pid,), daemon=True).start()
+
+
+@contextlib.contextmanager
+def _sigterm_as_interrupt():
+    """While open (in the main thread), SIGTERM to the driver raises KeyboardInterrupt, so
+    ``kill PID`` stops a local run as Ctrl-C does instead of orphaning its workers."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 class LocalBackend:
@@ -157,17 +224,32 @@ class LocalBackend:
         workers = min(self.resources.parallel, len(specs))
         context = multiprocessing.get_context("spawn")
         cpus = self.resources.cpus_per_trial
-        with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
-            futures = {pool.submit(_guarded, trial_fn, spec, cpus): spec for spec in specs}
-            for future in as_completed(futures):
-                spec = futures[future]
-                try:
-                    result = future.result()
-                except Exception as exc:  # noqa: BLE001 - a worker died (killed, out of memory)
-                    result = _worker_failure(spec, "worker process failed", exc)
-                results[spec["id"]] = result
-                if on_result is not None:
-                    on_result(result)
+        pool = ProcessPoolExecutor(
+            max_workers=workers,
+            mp_context=context,
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
+        try:
+            with _sigterm_as_interrupt():
+                futures = {pool.submit(_guarded, trial_fn, spec, cpus): spec for spec in specs}
+                for future in as_completed(futures):
+                    spec = futures[future]
+                    try:
+                        result = future.result()
+                    except Exception as exc:  # noqa: BLE001 - a worker died (killed, OOM)
+                        result = _worker_failure(spec, "worker process failed", exc)
+                    results[spec["id"]] = result
+                    if on_result is not None:
+                        on_result(result)
+        except BaseException:
+            # interrupted: the running trials checkpoint and stop; queued ones never start
+            for process in list(getattr(pool, "_processes", {}).values()):
+                with contextlib.suppress(OSError):
+                    os.kill(process.pid, signal.SIGTERM)
+            pool.shutdown(wait=True, cancel_futures=True)
+            raise
+        pool.shutdown(wait=True)
         return results
 
     def close(self) -> None:
