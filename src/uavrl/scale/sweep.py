@@ -16,10 +16,16 @@ The search space is a YAML mapping from config fields of the algorithm to one of
     gamma: {uniform: [0.95, 0.995]}          # float fields
     rollout_steps: {randint: [16, 64]}       # int fields, both ends included
 
+A key ``env.NAME`` searches field ``NAME`` of the task's config instead (an env kwarg, as
+``--env-set NAME=VALUE`` sets it)::
+
+    env.energy_penalty: {grid: [0.1, 0.5, 1.0]}
+
 Every value is checked against the field's type (``2.7`` is not an int; a string is parsed as
-``--set`` would parse it) and the config's own validation, before Ray starts. ``--samples N``
-draws N samples of the random entries (each with the whole grid). The best trial's fields are
-written as a ready ``--set`` line (``OUT/best.txt``) and as JSON (``OUT/best.json``).
+``--set`` would parse it) and the config's own validation (the task's, for ``env.`` keys),
+before Ray starts. ``--samples N`` draws N samples of the random entries (each with the whole
+grid). The best trial's fields are written as a ready ``--set``/``--env-set`` line
+(``OUT/best.txt``) and as JSON (``OUT/best.json``).
 """
 
 from __future__ import annotations
@@ -37,6 +43,8 @@ from typing import Any
 from uavrl.scale.backends import INSTALL_RAY, Resources, check_address, import_ray
 
 KINDS = ("grid", "choice", "uniform", "loguniform", "randint")
+ENV_PREFIX = "env."
+"""Search-space keys with this prefix name a field of the task's config (an env kwarg)."""
 
 
 def _as_text(value: Any) -> str:
@@ -63,8 +71,28 @@ def _check_value(config: Any, key: str, value: Any, where: str) -> Any:
     return parsed
 
 
-def load_space(path: str | Path, config: Any) -> dict[str, tuple[str, list[Any]]]:
-    """``{field: (kind, values)}`` of the search space file, checked against ``config``."""
+def _check_env_value(task: Any, env_kwargs: dict[str, Any], key: str, value: Any, where: str):
+    """``value`` as a value of field ``key`` of the task's config (parsed like ``--env-set``),
+    accepted by the task's config with ``env_kwargs``; ``ValueError`` naming ``where``."""
+    from uavrl.core.config import parse_field_value
+
+    try:
+        parsed = parse_field_value(type(task.default_config()), key, _as_text(value))
+        task.parse_config({**env_kwargs, key: parsed})
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None
+    return parsed
+
+
+def load_space(
+    path: str | Path,
+    config: Any,
+    task: Any = None,
+    env_kwargs: dict[str, Any] | None = None,
+) -> dict[str, tuple[str, list[Any]]]:
+    """``{key: (kind, values)}`` of the search space file, checked against ``config`` (the
+    algorithm's) and, for ``env.NAME`` keys, against ``task``'s config made with
+    ``env_kwargs``."""
     import yaml
 
     file = Path(path)
@@ -77,13 +105,29 @@ def load_space(path: str | Path, config: Any) -> dict[str, tuple[str, list[Any]]
     if not isinstance(raw, dict) or not raw:
         raise ValueError(f"--space {str(path)!r} must map config fields to {{kind: values}}")
     fields = {f.name: f for f in dataclasses.fields(config)}
+    env_kwargs = dict(env_kwargs or {})
+    task_config = None if task is None else task.parse_config(env_kwargs)
     space = {}
     for key, entry in raw.items():
         where = f"--space {file.name}: {key}"
-        if key not in fields:
+        key = str(key)
+        is_env = key.startswith(ENV_PREFIX)
+        name = key[len(ENV_PREFIX) :] if is_env else key
+        if is_env:
+            if task_config is None:
+                raise ValueError(f"{where}: env. keys need the task")
+            env_fields = [f.name for f in dataclasses.fields(task_config)
+                          if not f.name.startswith("_")]  # fmt: skip
+            if name not in env_fields:
+                raise ValueError(
+                    f"{where}: {type(task_config).__name__} has no field {name!r}; known: "
+                    f"{', '.join(sorted(env_fields))}"
+                )
+        elif key not in fields:
             known = ", ".join(sorted(fields))
             raise ValueError(
-                f"{where}: {type(config).__name__} has no field {key!r}; known: {known}"
+                f"{where}: {type(config).__name__} has no field {key!r}; known: {known} "
+                f"(a task config field is written {ENV_PREFIX}NAME)"
             )
         if not isinstance(entry, dict) or len(entry) != 1:
             raise ValueError(f"{where}: give one of {', '.join(KINDS)} with its values")
@@ -92,9 +136,12 @@ def load_space(path: str | Path, config: Any) -> dict[str, tuple[str, list[Any]]
             raise ValueError(f"{where}: unknown kind {kind!r}; known: {', '.join(KINDS)}")
         if not isinstance(values, list) or not values:
             raise ValueError(f"{where}: {kind} needs a non-empty list of values")
-        parsed = [_check_value(config, key, v, where) for v in values]
+        if is_env:
+            parsed = [_check_env_value(task, env_kwargs, name, v, where) for v in values]
+        else:
+            parsed = [_check_value(config, key, v, where) for v in values]
         if kind in ("uniform", "loguniform", "randint"):
-            default = getattr(config, key)
+            default = getattr(task_config if is_env else config, name)
             wanted = int if kind == "randint" else float
             if isinstance(default, bool) or not isinstance(default, wanted):
                 raise ValueError(f"{where}: {kind} needs a {wanted.__name__} field")
@@ -182,8 +229,10 @@ def trainable(params: dict[str, Any], setup: dict[str, Any]) -> None:
     pin_threads(setup["cpus_per_trial"])
     task = get_task(setup["task"])
     recipe = task.recipes[setup["algo"]]
-    config = dataclasses.replace(_base_config(setup), **params)
-    env_kwargs = {**recipe.env_kwargs}
+    algo_params = {k: v for k, v in params.items() if not k.startswith(ENV_PREFIX)}
+    env_params = {k[len(ENV_PREFIX) :]: v for k, v in params.items() if k.startswith(ENV_PREFIX)}
+    config = dataclasses.replace(_base_config(setup), **algo_params)
+    env_kwargs = {**recipe.env_kwargs, **setup.get("env_sets", {}), **env_params}
     run_dir = Path(tune.get_context().get_trial_dir()) / "run"
     resume = None
     checkpoint = tune.get_checkpoint()
@@ -262,7 +311,9 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
              "seed": args.seed, "steps": args.steps or 1}  # fmt: skip
     base = _base_config(probe)
     steps = args.steps or base.steps
-    space = load_space(args.space, base)
+    env_sets = _env_sets(task, list(getattr(args, "env_set", None) or []))
+    env_kwargs = {**task.recipes[args.algo].env_kwargs, **env_sets}
+    space = load_space(args.space, base, task, env_kwargs)
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     if args.address is not None:
@@ -275,7 +326,7 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
         raise ValueError(f"uavrl sweep runs on Ray Tune: {INSTALL_RAY}") from None
     setup = {**probe, "steps": steps, "reports": args.reports, "metric": args.metric,
              "mode": args.mode, "num_envs": args.num_envs or 16, "device": args.device,
-             "cpus_per_trial": resources.cpus_per_trial,
+             "cpus_per_trial": resources.cpus_per_trial, "env_sets": env_sets,
              "kill_once": getattr(args, "kill_once", None)}  # fmt: skip
     path = out / "tune"
     if args.resume and not tune.Tuner.can_restore(str(path)):
@@ -337,16 +388,44 @@ def run_sweep(args: argparse.Namespace) -> dict[str, Any]:
     finally:
         if owns:
             ray.shutdown()
-    sets = [f"--set {shlex.quote(f'{k}={_as_text(v)}')}" for k, v in best["config"].items()]
+    sets = [_flag(k, v) for k, v in best["config"].items()]
     set_line = " ".join(sets)
-    command = f"uavrl train {task.name} --algo {args.algo} " + " ".join(
-        [f"--set {shlex.quote(s)}" for s in args.set or []] + sets
-    )
+    given = [f"--set {shlex.quote(s)}" for s in args.set or []]
+    given += [f"--env-set {shlex.quote(s)}" for s in getattr(args, "env_set", None) or []]
+    command = f"uavrl train {task.name} --algo {args.algo} " + " ".join(given + sets)
     (out / "best.txt").write_text(set_line + "\n" + command + "\n", "utf-8")
     payload = {"best": best, "set_line": set_line, "command": command, "trials": trials,
                "metric": args.metric, "mode": args.mode}  # fmt: skip
     (out / "best.json").write_text(json.dumps(payload, indent=1, default=str) + "\n", "utf-8")
     return payload
+
+
+def _flag(key: str, value: Any) -> str:
+    """``--set NAME=VALUE`` (an algorithm field) or ``--env-set NAME=VALUE`` (``env.NAME``)."""
+    if key.startswith(ENV_PREFIX):
+        return f"--env-set {shlex.quote(f'{key[len(ENV_PREFIX) :]}={_as_text(value)}')}"
+    return f"--set {shlex.quote(f'{key}={_as_text(value)}')}"
+
+
+def _env_sets(task: Any, items: list[str]) -> dict[str, Any]:
+    """``--env-set NAME=VALUE`` items -> env kwargs, checked against the task's config."""
+    from uavrl.core.config import parse_field_value
+
+    out: dict[str, Any] = {}
+    config_class = type(task.default_config())
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ValueError(f"--env-set expects NAME=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = parse_field_value(config_class, key.strip(), raw.strip())
+        except ValueError as exc:
+            raise ValueError(f"--env-set: {exc}") from None
+    try:
+        task.parse_config(out)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"--env-set: {exc}") from None
+    return out
 
 
 def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
@@ -356,7 +435,9 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
     )
     p.add_argument("task", help="a task with training recipes")
     p.add_argument("--algo", required=True, help="one of the task's recipes")
-    p.add_argument("--space", required=True, help="YAML: field -> {grid|choice|uniform|...: [..]}")
+    p.add_argument(
+        "--space", required=True, help="YAML: field (env.FIELD: task field) -> {grid: [..]} etc."
+    )
     p.add_argument("--samples", type=int, default=1, help="samples of the random entries")
     p.add_argument("--asha", action="store_true", help="ASHA early stopping over the reports")
     p.add_argument("--steps", type=int, default=None, help="env steps per trial")
@@ -365,7 +446,10 @@ def add_sweep_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--mode", default="max", help="max or min")
     p.add_argument("--num-envs", type=int, default=None, help="sub-envs per trial (default 16)")
     p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
+                   help="fix a training config field for every trial")  # fmt: skip
+    p.add_argument("--env-set", action="append", default=[], metavar="NAME=VALUE",
+                   help="fix a task config field (env kwarg) for every trial")  # fmt: skip
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--resume", action="store_true", help="restore the sweep in --out")
     p.add_argument("--cpus", type=int, default=None)
