@@ -364,6 +364,17 @@ def _train_trial(
     }
 
 
+def _where() -> dict[str, Any]:
+    """Where this trial ran: the host, and the Ray node id under the Ray backend."""
+    import socket
+
+    node = None
+    ray = sys.modules.get("ray")
+    if ray is not None and ray.is_initialized():
+        node = ray.get_runtime_context().get_node_id()
+    return {"host": socket.gethostname(), "ray_node_id": node}
+
+
 def run_trial(spec: dict[str, Any]) -> dict[str, Any]:
     """Run one trial (in a worker): train (or take the shipped policy), evaluate, write
     ``result.json`` atomically; returns the result. Already finished: returns the file."""
@@ -404,6 +415,7 @@ def run_trial(spec: dict[str, Any]) -> dict[str, Any]:
         "protocol_json": method,
         "eval_seed_offset": offset,
         **train_info,
+        **_where(),
         "wall_s": time.perf_counter() - start,
         "finished_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
     }
