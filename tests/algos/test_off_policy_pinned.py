@@ -11,9 +11,12 @@ sha256 of the final weights, of the final ``train_state.pt`` (optimizer moments,
 noise, ``num_updates``, the buffer) and of the logged rows (without the wall-clock columns)
 with constants.
 
-The constants were recorded from the pre-refactor loops (commit b31b84d: one ``train`` loop
-copied in each of ddpg.py, td3.py and sac.py) with torch 2.13.0+cpu on an AMD EPYC (AVX2), one
-intra-op thread, and were the same in separate runs; the shared loop reproduces every one.
+The constants were first recorded from the pre-refactor loops (commit b31b84d: one ``train``
+loop copied in each of ddpg.py, td3.py and sac.py) with torch 2.13.0+cpu on an AMD EPYC (AVX2),
+one intra-op thread, and were the same in separate runs; the shared loop reproduced every one.
+They were re-recorded once, on purpose, when the optimizers moved from the multi-tensor to the
+fused Adam (about 10 % of a DDPG update on a CPU): the same algorithm, other rounding, and the
+optimizer's ``fused`` flag is part of the hashed train state. Same in separate runs again.
 
 Bit identity depends on the CPU through torch's kernels, not through the network sizes: with
 ``ATEN_CPU_CAPABILITY=default`` (ATen's scalar kernels instead of AVX2) every hash changes. Of
@@ -66,22 +69,23 @@ CASES: dict[str, tuple[Any, str, str, dict[str, Any]]] = {
     "sac-default": (sac, "sac", "default", {"updates_per_step": 0.5}),
 }
 # torch's CPU capability -> {name: first 16 hex digits of the sha256 of (weights, train_state,
-# logged rows)}; recorded from commit b31b84d (the loops before the shared off_policy.py), see
-# the module docstring. DEFAULT = ATEN_CPU_CAPABILITY=default (ATen's scalar kernels).
+# logged rows)}; first recorded from commit b31b84d (the loops before the shared off_policy.py),
+# re-recorded when Adam became the fused implementation (training.optimizer_kwargs): see the
+# module docstring. DEFAULT = ATEN_CPU_CAPABILITY=default (ATen's scalar kernels).
 PINNED: dict[str, dict[str, tuple[str, str, str]]] = {
     "AVX2": {
-        "ddpg-paper": ("5ced52623ee32eeb", "e42c82bf9b5540a7", "3d536096a9f05dd7"),
-        "ddpg-tuned": ("7cc0f8bb98055876", "f005d7eb1ad63f91", "6933a315e6f35b16"),
-        "ddpg-tuned-gaussian": ("089b9ec7a8a306e2", "52c5acb29e4719d6", "2e1a614d42e0ba02"),
-        "sac-default": ("b34a98f9532475a4", "cfe421d6801b6e62", "a3eb0b43012a3542"),
-        "td3-default": ("01edead74bd97ff2", "8c31bdc7b85c1559", "1a0af9b5c5349c84"),
+        "ddpg-paper": ("ffc5f3ec86ec3f56", "d941f67ed7715e9a", "0851b08e348acdf3"),
+        "ddpg-tuned": ("aec609b451400c49", "3e70bba388d0c2b6", "7833da8334f3c9ad"),
+        "ddpg-tuned-gaussian": ("87694140ebe3465f", "d8cf5478839894cc", "1ff3c789f8ac366d"),
+        "sac-default": ("19e5a86a2531a4be", "897ffc0e5da87585", "431b0e8991bf807b"),
+        "td3-default": ("0dd5e5001d3dc30f", "81c7bcb24e94e7ec", "02c1ba94f62f87eb"),
     },
     "DEFAULT": {
-        "ddpg-paper": ("3712d76555e00ac1", "e870152d38442a68", "217d7617bef1e87a"),
-        "ddpg-tuned": ("252a8bf56842f887", "07c1edf8d30f9f9f", "465611df2f173f20"),
-        "ddpg-tuned-gaussian": ("f960e0634ad9bd42", "ae4ab30ad136658c", "84cb4e9c148d34c8"),
-        "sac-default": ("08c82008f3d3e001", "156cabed7ce17868", "b6c06b6937846402"),
-        "td3-default": ("de7dc6fe152c5f69", "80e8d8c200414942", "cfa58e38402f9370"),
+        "ddpg-paper": ("6d36464f537f3f05", "c3cda913ead62f03", "217d7617bef1e87a"),
+        "ddpg-tuned": ("f871e3fc660b3085", "ea1b9e51698d2f88", "d5de06278f5073a5"),
+        "ddpg-tuned-gaussian": ("9bbf5813e6ee5182", "c6d057037a20bdcc", "17ec2a1fbcd46e76"),
+        "sac-default": ("25377d961f902112", "a7798b70f6ad021a", "df3ecd3725427ec8"),
+        "td3-default": ("37349524b1c957f2", "e85c1f5834124b2c", "c361e0662a90b5f1"),
     },
 }
 UNTIMED = ("wall_time_s", "env_steps_per_s")

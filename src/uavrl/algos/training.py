@@ -122,8 +122,11 @@ def check_config(
 
 
 def optimizer_kwargs() -> dict[str, Any]:
-    """Adam options: the multi-tensor (``foreach``) implementation, fewer tiny ops."""
-    return {"foreach": True}
+    """Adam options: the fused implementation (one kernel for all parameters; CPU and CUDA).
+    On the 6 tensors of a 128-128 critic, one CPU thread: 134 us a step against 348 us for the
+    multi-tensor (``foreach``) one, about 10 % of a DDPG update (benchmarks/
+    bench_train_step.py). A checkpoint written with either loads into the other."""
+    return {"fused": True}
 
 
 class TrainingRun:
