@@ -106,6 +106,21 @@ def parse_learner(text: str) -> tuple[str, str | None]:
     return algo, preset or None
 
 
+def learner_config(spec: str, sets: list[str]) -> Any:
+    """The learner's preset config with ``--set NAME=VALUE`` applied (parsed as ``uavrl train``
+    parses them)."""
+    from uavrl.algos import ALGORITHMS
+    from uavrl.core.config import parse_field_value
+
+    algo, preset = parse_learner(spec)
+    config = ALGORITHMS[algo].make_config(preset)
+    overrides = {}
+    for item in sets:
+        key, _, raw = item.partition("=")
+        overrides[key.strip()] = parse_field_value(type(config), key.strip(), raw.strip())
+    return replace(config, **overrides)
+
+
 def run_learner(spec: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """One seed of one uavrl learner for the whole budget."""
     import torch
@@ -114,7 +129,8 @@ def run_learner(spec: str, seed: int, args: argparse.Namespace) -> dict[str, Any
 
     torch.set_num_threads(1)
     algo, preset = parse_learner(spec)
-    config = replace(ALGORITHMS[algo].make_config(preset), seed=seed, steps=10**12)
+    config = learner_config(spec, args.set)
+    config = replace(config, seed=seed, steps=10**12)
     tracker = ContinuingTracker(args.target, args.window, args.budget_s, args.budget_steps,
                                 config.learning_starts)  # fmt: skip
     env = TrackedBatchedEnv(make_task(NUM_ENVS, args.density), tracker)
@@ -163,7 +179,9 @@ def markdown(report: dict[str, Any]) -> str:
     lines = [
         *header_lines(report),
         "",
-        f"Urban pursuit at {cfg['density']:g} % density, {NUM_ENVS} envs, seeds "
+        f"Urban pursuit at {cfg['density']:g} % density, {NUM_ENVS} envs"
+        + (f", `--set {' '.join(cfg['set'])}`" if cfg["set"] else "")
+        + ", seeds "
         f"1-{cfg['seeds']}, target: rolling success over {cfg['window']} training episodes "
         f">= {cfg['target']:g}; held: never below {cfg['hold']:g} x target after reaching it, "
         f"to the end of the budget ({cfg['budget_s']:g} s"
@@ -253,11 +271,24 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
     ap.add_argument("--budget-s", type=float, default=300.0, help="wall seconds per seed")
     ap.add_argument("--budget-steps", type=int, default=None, help="env steps per seed (cap)")
     ap.add_argument("--sb3-seeds", type=int, default=0, help="SB3 DDPG on the first K seeds")
-    ap.add_argument("--plot", type=Path, default=DEFAULT_PLOT)
+    ap.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a config field of every learner (e.g. critic_layer_norm=true)",
+    )
+    ap.add_argument("--label", default="", help="a variant's name: its own RESULTS section")
+    ap.add_argument("--plot", type=Path, default=None, help="PNG (default by --label)")
     ap.add_argument("--json", action="store_true", help="print one JSON object, not Markdown")
     ap.add_argument("--results", type=Path, default=DEFAULT_RESULTS)
     ap.add_argument("--no-results", action="store_true", help="do not update RESULTS.md")
     args = ap.parse_args(argv)
+    if args.label and not args.label.replace("-", "").isalnum():
+        ap.error(f"--label takes letters, digits and '-', got {args.label!r}")
+    if args.plot is None:
+        suffix = f"_{args.label}" if args.label else ""
+        args.plot = DEFAULT_PLOT.with_name(f"time_to_solve{suffix}.png")
     if not 1 <= args.seeds <= 100:
         ap.error(f"--seeds must be in [1, 100], got {args.seeds}")
     if not 0.0 < args.target <= 1.0 or not 0.0 < args.hold <= 1.0:
@@ -266,15 +297,14 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         ap.error(f"--sb3-seeds must be in [0, --seeds], got {args.sb3_seeds}")
     if args.budget_s <= 0 or (args.budget_steps is not None and args.budget_steps < 1):
         ap.error("--budget-s must be > 0 and --budget-steps >= 1")
-    from uavrl.algos import ALGORITHMS
 
     for spec in args.learners.split(","):
         algo, preset = parse_learner(spec)
         if algo not in ("ddpg", "td3", "sac"):
             ap.error(f"--learners: {algo!r} is not an off-policy learner (ddpg, td3, sac)")
         try:
-            ALGORITHMS[algo].make_config(preset)
-        except (KeyError, ValueError) as exc:
+            learner_config(spec, args.set)
+        except (KeyError, ValueError, TypeError) as exc:
             ap.error(f"--learners {spec!r}: {exc}")
     return args
 
@@ -343,7 +373,12 @@ def main(argv: list[str] | None = None) -> int:
     body = markdown(report)
     if not args.no_results:
         title = f"## Time to solve over seeds: urban pursuit at {args.density:g} %"
-        write_section(args.results, SECTION_BEGIN, SECTION_END, title, body)
+        begin, end = SECTION_BEGIN, SECTION_END
+        if args.label:
+            title += f", {args.label}"
+            begin = begin.replace("bench_time_to_solve", f"bench_time_to_solve {args.label}", 1)
+            end = end.replace("bench_time_to_solve", f"bench_time_to_solve {args.label}")
+        write_section(args.results, begin, end, title, body)
         log(f"updated {args.results}")
     print(json.dumps(report) if args.json else body)
     return 0

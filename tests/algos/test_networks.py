@@ -41,6 +41,29 @@ def test_critic_action_joins_after_first_layer_like_the_ddpg_paper():
         CriticQ(6, 2, (32,), action_at_layer=2)
 
 
+def test_layer_norm_critic_normalises_each_hidden_layer_by_hand():
+    torch.manual_seed(0)
+    critic = CriticQ(obs_dim=6, act_dim=2, hidden=(16, 8), action_at_layer=1, layer_norm=True)
+    kinds = [type(m) for m in (*critic.state_net, *critic.q_net)]
+    assert kinds == [nn.Linear, nn.LayerNorm, nn.ReLU, nn.Linear, nn.LayerNorm, nn.ReLU, nn.Linear]
+    obs, action = torch.randn(5, 6), torch.randn(5, 2)
+
+    def norm(x, layer):  # (x - mean) / sqrt(var + eps) over the width, then scale and shift
+        z = (x - x.mean(-1, keepdim=True)) / torch.sqrt(x.var(-1, unbiased=False, keepdim=True)
+                                                        + layer.eps)  # fmt: skip
+        return z * layer.weight + layer.bias
+
+    with torch.no_grad():
+        critic.state_net[1].weight.uniform_(0.5, 2.0)  # not the identity's 1 and 0
+        critic.q_net[1].bias.uniform_(-0.5, 0.5)
+        h = torch.relu(norm(critic.state_net[0](obs), critic.state_net[1]))
+        h = torch.relu(norm(critic.q_net[0](torch.cat([h, action], -1)), critic.q_net[1]))
+        expected = critic.q_net[3](h).squeeze(-1)
+        torch.testing.assert_close(critic(obs, action), expected, atol=1e-6, rtol=1e-5)
+    plain = CriticQ(6, 2, (16, 8), action_at_layer=1)  # off: the layout checkpoints hold
+    assert not any(isinstance(m, nn.LayerNorm) for m in plain.modules())
+
+
 def test_squashed_gaussian_log_prob_matches_torch_tanh_transform():
     torch.manual_seed(0)
     actor = SquashedGaussianActor(3, 2, (16,))

@@ -77,6 +77,8 @@ class DDPGConfig:
     critic_action_layer: int = 1
     """Hidden layer after which the action joins the critic (0 = at the input; 1 = the DDPG
     paper's state -> hidden[0] -> concat action)."""
+    critic_layer_norm: bool = False
+    """LayerNorm between each hidden layer of the critic and its ReLU (steadier Q targets)."""
     updates_per_step: float = 1.0
     """Gradient steps per env.step call (i.e. per num_envs transitions); fractions accumulate."""
     noise: NoiseType = NoiseType.OU
@@ -243,7 +245,7 @@ def make_agent(
     actor = DeterministicActor(actor_in, act_dim, config.actor_hidden, encoder=actor_encoder)
     critic = CriticQ(
         critic_in, act_dim, config.critic_hidden, config.critic_action_layer,
-        encoder=critic_encoder,
+        encoder=critic_encoder, layer_norm=config.critic_layer_norm,
     )  # fmt: skip
     actor, critic = actor.to(device), critic.to(device)
     images = obs_shape is not None and len(obs_shape) > 1

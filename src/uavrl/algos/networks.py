@@ -22,16 +22,21 @@ def mlp(
     out_dim: int,
     activation: type[nn.Module] = nn.ReLU,
     output_activation: type[nn.Module] | None = None,
+    layer_norm: bool = False,
 ) -> nn.Sequential:
-    """``Linear -> activation`` for each width in ``hidden``, then ``Linear(out_dim)``.
+    """``Linear -> activation`` for each width in ``hidden``, then ``Linear(out_dim)``;
+    ``layer_norm``: ``Linear -> LayerNorm -> activation`` (each hidden layer's pre-activations
+    normalised over its width, with a learned scale and shift).
 
     ``output_activation`` (a module class such as ``nn.Tanh``) is appended when given. The
-    layers are numbered as in ``nn.Sequential`` (``0.weight``, ``2.weight``, ...).
+    layers are numbered as in ``nn.Sequential`` (``0.weight``, ``2.weight``, ...; with
+    ``layer_norm``, ``0.weight``, ``1.weight`` (the norm), ``3.weight``, ...).
     """
     layers: list[nn.Module] = []
     width = in_dim
     for size in hidden:
-        layers += [nn.Linear(width, size), activation()]
+        norm = [nn.LayerNorm(size)] if layer_norm else []
+        layers += [nn.Linear(width, size), *norm, activation()]
         width = size
     layers.append(nn.Linear(width, out_dim))
     if output_activation is not None:
@@ -169,7 +174,8 @@ class CriticQ(nn.Module):
     ``action_at_layer = k`` feeds the state alone through the first ``k`` hidden layers and
     concatenates the action to their output (the DDPG paper's structure is ``k = 1``: state ->
     ``hidden[0]`` ReLU, concat action -> ``hidden[1:]`` -> linear Q). ``k = 0`` concatenates at
-    the input. ``0 <= k <= len(hidden)``.
+    the input. ``0 <= k <= len(hidden)``. ``layer_norm`` puts a LayerNorm between each hidden
+    layer's Linear and its activation (:func:`mlp`).
     """
 
     def __init__(
@@ -180,6 +186,7 @@ class CriticQ(nn.Module):
         action_at_layer: int = 0,
         activation: type[nn.Module] = nn.ReLU,
         encoder: nn.Module | None = None,
+        layer_norm: bool = False,
     ) -> None:
         super().__init__()
         if encoder is not None:  # image observations: obs_dim is the encoder's out_dim
@@ -192,10 +199,13 @@ class CriticQ(nn.Module):
         state_layers: list[nn.Module] = []
         width = obs_dim
         for size in hidden[:action_at_layer]:
-            state_layers += [nn.Linear(width, size), activation()]
+            norm = [nn.LayerNorm(size)] if layer_norm else []
+            state_layers += [nn.Linear(width, size), *norm, activation()]
             width = size
         self.state_net = nn.Sequential(*state_layers)
-        self.q_net = mlp(width + act_dim, hidden[action_at_layer:], 1, activation)
+        self.q_net = mlp(
+            width + act_dim, hidden[action_at_layer:], 1, activation, layer_norm=layer_norm
+        )
 
     def forward(self, obs: torch.Tensor, action: torch.Tensor) -> torch.Tensor:
         if hasattr(self, "encoder"):

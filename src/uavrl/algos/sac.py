@@ -72,6 +72,8 @@ class SACConfig:
     """Hidden layer widths of each critic (ReLU; linear Q output)."""
     critic_action_layer: int = 0
     """Hidden layer after which the action joins the critics (0 = at the input)."""
+    critic_layer_norm: bool = False
+    """LayerNorm between each hidden layer of the critics and its ReLU (steadier Q targets)."""
     updates_per_step: float = 1.0
     """Gradient steps per env.step call (i.e. per num_envs transitions)."""
     alpha: float = 0.2
@@ -210,7 +212,7 @@ def make_agent(
         critic_in, critic_encoder = critic_input(obs_dim, obs_shape, state_dim, config)
         critic = CriticQ(
             critic_in, act_dim, config.critic_hidden, config.critic_action_layer,
-            encoder=critic_encoder,
+            encoder=critic_encoder, layer_norm=config.critic_layer_norm,
         )  # fmt: skip
         critics.append(critic.to(device))
     images = actor_encoder is not None

@@ -72,6 +72,8 @@ class TD3Config:
     """Hidden layer widths of each critic (ReLU; linear Q output)."""
     critic_action_layer: int = 0
     """Hidden layer after which the action joins the critics (0 = at the input)."""
+    critic_layer_norm: bool = False
+    """LayerNorm between each hidden layer of the critics and its ReLU (steadier Q targets)."""
     updates_per_step: float = 1.0
     """Critic gradient steps per env.step call (i.e. per num_envs transitions)."""
     exploration_noise: float = 0.1
@@ -196,7 +198,7 @@ def make_agent(
         critic_in, critic_encoder = critic_input(obs_dim, obs_shape, state_dim, config)
         critic = CriticQ(
             critic_in, act_dim, config.critic_hidden, config.critic_action_layer,
-            encoder=critic_encoder,
+            encoder=critic_encoder, layer_norm=config.critic_layer_norm,
         )  # fmt: skip
         critics.append(critic.to(device))
     images = actor_encoder is not None
