@@ -53,7 +53,6 @@ from bench_train_sb3 import (
     StopTraining,
     SuccessTracker,
     TrackedBatchedEnv,
-    make_task,
     run_sb3_ddpg,
 )
 
@@ -121,6 +120,18 @@ def learner_config(spec: str, sets: list[str]) -> Any:
     return replace(config, **overrides)
 
 
+def make_env(density: float, env_sets: list[str]) -> Any:
+    """The 16-env urban-pursuit env with ``--env-set NAME=VALUE`` applied."""
+    from uavrl.core.config import parse_field_value
+    from uavrl.tasks.urban_pursuit import UrbanPursuitConfig, UrbanPursuitEnv
+
+    kwargs = {}
+    for item in env_sets:
+        key, _, raw = item.partition("=")
+        kwargs[key.strip()] = parse_field_value(UrbanPursuitConfig, key.strip(), raw.strip())
+    return UrbanPursuitEnv(NUM_ENVS, density=density, **kwargs)
+
+
 def run_learner(spec: str, seed: int, args: argparse.Namespace) -> dict[str, Any]:
     """One seed of one uavrl learner for the whole budget."""
     import torch
@@ -133,8 +144,8 @@ def run_learner(spec: str, seed: int, args: argparse.Namespace) -> dict[str, Any
     config = replace(config, seed=seed, steps=10**12)
     tracker = ContinuingTracker(args.target, args.window, args.budget_s, args.budget_steps,
                                 config.learning_starts)  # fmt: skip
-    env = TrackedBatchedEnv(make_task(NUM_ENVS, args.density), tracker)
-    tracker.start()
+    tracker.start()  # before the env: a compile of its kernels (--env-set) counts
+    env = TrackedBatchedEnv(make_env(args.density, args.env_set), tracker)
     try:
         ALGORITHMS[algo].train(env, config, progress=False)
     except StopTraining:
@@ -181,6 +192,7 @@ def markdown(report: dict[str, Any]) -> str:
         "",
         f"Urban pursuit at {cfg['density']:g} % density, {NUM_ENVS} envs"
         + (f", `--set {' '.join(cfg['set'])}`" if cfg["set"] else "")
+        + (f", `--env-set {' '.join(cfg['env_set'])}`" if cfg["env_set"] else "")
         + ", seeds "
         f"1-{cfg['seeds']}, target: rolling success over {cfg['window']} training episodes "
         f">= {cfg['target']:g}; held: never below {cfg['hold']:g} x target after reaching it, "
@@ -277,6 +289,13 @@ def parse_args(argv: list[str]) -> argparse.Namespace:
         default=[],
         metavar="NAME=VALUE",
         help="a config field of every learner (e.g. critic_layer_norm=true)",
+    )
+    ap.add_argument(
+        "--env-set",
+        action="append",
+        default=[],
+        metavar="NAME=VALUE",
+        help="a task config field (e.g. compile_physics=on)",
     )
     ap.add_argument("--label", default="", help="a variant's name: its own RESULTS section")
     ap.add_argument("--plot", type=Path, default=None, help="PNG (default by --label)")
