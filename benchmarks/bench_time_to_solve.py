@@ -26,7 +26,8 @@ Run from the repository root::
     .venv/bin/python benchmarks/bench_time_to_solve.py                  # 5 seeds x 300 s
     .venv/bin/python benchmarks/bench_time_to_solve.py --learners ddpg:tuned,td3,sac \\
         --density 40 --target 0.9 --budget-s 1200
-    .venv/bin/python benchmarks/bench_time_to_solve.py --seeds 2 --budget-s 30 --no-results
+    .venv/bin/python benchmarks/bench_time_to_solve.py --seeds 2 --budget-s 30 --no-results \\
+        --plot /tmp/time_to_solve.png
 
 Runs go one after another in this process with ``torch.set_num_threads(1)`` (the training
 default on 2 cores). The Markdown report goes to stdout (``--json``: one JSON object), the
