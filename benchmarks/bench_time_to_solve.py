@@ -110,26 +110,19 @@ def learner_config(spec: str, sets: list[str]) -> Any:
     """The learner's preset config with ``--set NAME=VALUE`` applied (parsed as ``uavrl train``
     parses them)."""
     from uavrl.algos import ALGORITHMS
-    from uavrl.core.config import parse_field_value
+    from uavrl.core.config import parse_assignments
 
     algo, preset = parse_learner(spec)
     config = ALGORITHMS[algo].make_config(preset)
-    overrides = {}
-    for item in sets:
-        key, _, raw = item.partition("=")
-        overrides[key.strip()] = parse_field_value(type(config), key.strip(), raw.strip())
-    return replace(config, **overrides)
+    return replace(config, **parse_assignments(type(config), sets, "--set"))
 
 
 def make_env(density: float, env_sets: list[str]) -> Any:
     """The 16-env urban-pursuit env with ``--env-set NAME=VALUE`` applied."""
-    from uavrl.core.config import parse_field_value
+    from uavrl.core.config import parse_assignments
     from uavrl.tasks.urban_pursuit import UrbanPursuitConfig, UrbanPursuitEnv
 
-    kwargs = {}
-    for item in env_sets:
-        key, _, raw = item.partition("=")
-        kwargs[key.strip()] = parse_field_value(UrbanPursuitConfig, key.strip(), raw.strip())
+    kwargs = parse_assignments(UrbanPursuitConfig, env_sets, "--env-set")
     return UrbanPursuitEnv(NUM_ENVS, density=density, **kwargs)
 
 

@@ -264,6 +264,22 @@ def parse_field_value(cls: type, name: str, raw: str) -> Any:
     raise ValueError(f"bad value {raw!r} for {name} ({cls.__name__}): {'; '.join(errors)}")
 
 
+def parse_assignments(cls: type, items: list[str] | tuple[str, ...], flag: str) -> dict[str, Any]:
+    """``["NAME=VALUE", ...]`` (repeated ``flag`` items such as ``--set``) -> ``{NAME: value}``,
+    each value parsed by :func:`parse_field_value` against config class ``cls``; ``ValueError``
+    naming ``flag`` for an item without ``=``, an unknown field or a bad value."""
+    out: dict[str, Any] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep:
+            raise ValueError(f"{flag} expects NAME=VALUE, got {item!r}")
+        try:
+            out[key.strip()] = parse_field_value(cls, key.strip(), raw.strip())
+        except ValueError as exc:
+            raise ValueError(f"{flag}: {exc}") from None
+    return out
+
+
 def _parse_as(hint: Any, raw: str) -> Any:
     if hint is bool:
         if raw.lower() not in ("true", "false", "1", "0"):

@@ -297,11 +297,11 @@ def shifted_evaluation_seeds(protocol: Any, offset: int) -> Iterator[None]:
         module.evaluation_seed = original
 
 
-def _resumable_checkpoint(run_dir: Path) -> Path | None:
-    """The checkpoint an interrupted attempt of a trial left in ``run_dir`` (the trainer
-    checkpoints every ``checkpoint_every`` steps and when interrupted; at ``steps`` or beyond,
-    the attempt was cut during its evaluation); None: start the trial from scratch (the
-    partial folder is removed)."""
+def _resumable_checkpoint(run_dir: Path) -> tuple[Path, int] | None:
+    """``(checkpoint, its step)`` of the checkpoint an interrupted attempt of a trial left in
+    ``run_dir`` (the trainer checkpoints every ``checkpoint_every`` steps and when interrupted;
+    at ``steps`` or beyond, the attempt was cut during its evaluation); None: start the trial
+    from scratch (the partial folder is removed)."""
     from uavrl.algos.checkpoint import (
         TRAIN_STATE_FILE,
         load_checkpoint_metadata,
@@ -315,7 +315,7 @@ def _resumable_checkpoint(run_dir: Path) -> Path | None:
         try:
             step = int(load_checkpoint_metadata(checkpoint)["step"])
             if (checkpoint / TRAIN_STATE_FILE).is_file() and step > 0:
-                return checkpoint
+                return checkpoint, step
         except Exception:  # noqa: BLE001 - no checkpoint, or one cut short: start again
             pass
         shutil.rmtree(run_dir)
@@ -328,13 +328,11 @@ def _train_trial(
     """Train the line's recipe for one trial into ``run_dir``, continuing an interrupted
     attempt from its checkpoint; returns the trial's training facts."""
     from uavrl.algos import ALGORITHMS
-    from uavrl.algos.checkpoint import load_checkpoint_metadata
 
     recipe = task.recipes[line.recipe]
     train_config = _train_config(task.name, spec["seed"], spec["steps"], tuple(spec["sets"]))
     env_kwargs = _env_kwargs(task.name)
-    resume = _resumable_checkpoint(run_dir)
-    resumed_from = None if resume is None else int(load_checkpoint_metadata(resume)["step"])
+    resume, resumed_from = _resumable_checkpoint(run_dir) or (None, None)
     if resumed_from is not None and resumed_from >= spec["steps"]:  # trained, not evaluated
         return {"env_steps": resumed_from, "train_wall_s": None, "checkpoint": str(resume),
                 "resumed_from_step": resumed_from}  # fmt: skip

@@ -173,20 +173,12 @@ def tune_space(space: dict[str, tuple[str, list[Any]]]) -> dict[str, Any]:
 
 def _base_config(setup: dict[str, Any]) -> Any:
     from uavrl.algos import ALGORITHMS
-    from uavrl.core.config import parse_field_value
+    from uavrl.core.config import parse_assignments
     from uavrl.tasks.registry import get_task
 
     recipe = get_task(setup["task"]).recipes[setup["algo"]]
     config = ALGORITHMS[recipe.algorithm].make_config(recipe.preset)
-    overrides = {}
-    for item in setup["sets"]:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise ValueError(f"--set expects NAME=VALUE, got {item!r}")
-        try:
-            overrides[key.strip()] = parse_field_value(type(config), key.strip(), raw.strip())
-        except ValueError as exc:
-            raise ValueError(f"--set: {exc}") from None
+    overrides = parse_assignments(type(config), setup["sets"], "--set")
     overrides.update(seed=setup["seed"], steps=setup["steps"])
     return dataclasses.replace(config, **overrides)
 
@@ -409,18 +401,9 @@ def _flag(key: str, value: Any) -> str:
 
 def _env_sets(task: Any, items: list[str]) -> dict[str, Any]:
     """``--env-set NAME=VALUE`` items -> env kwargs, checked against the task's config."""
-    from uavrl.core.config import parse_field_value
+    from uavrl.core.config import parse_assignments
 
-    out: dict[str, Any] = {}
-    config_class = type(task.default_config())
-    for item in items:
-        key, sep, raw = item.partition("=")
-        if not sep:
-            raise ValueError(f"--env-set expects NAME=VALUE, got {item!r}")
-        try:
-            out[key.strip()] = parse_field_value(config_class, key.strip(), raw.strip())
-        except ValueError as exc:
-            raise ValueError(f"--env-set: {exc}") from None
+    out = parse_assignments(type(task.default_config()), items, "--env-set")
     try:
         task.parse_config(out)
     except (TypeError, ValueError) as exc:
